@@ -1,0 +1,9 @@
+# Walker Run on the standard, clean DMC suite (paper Appendix E.3).
+extends: dmc_base
+description: Walker Run without distractors (clean DMC)
+simulator:
+  task: walker-run
+  distractor:
+    name: none
+world_model:
+  lambda_mi: 1.0

@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Install everything csdream needs on a fresh Debian/Ubuntu machine with Python 3.11:
+# the OpenGL libraries for headless MuJoCo rendering, then the package with its dev extras.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+DEBS="libegl1 libopengl0 libgl1-mesa-dri libosmesa6"
+if command -v dpkg-query >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
+  missing=""
+  for pkg in $DEBS; do
+    dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing="$missing $pkg"
+  done
+  if [ -n "$missing" ]; then
+    SUDO=""
+    [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+    echo "installing Debian packages for headless rendering:$missing"
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends $missing >/dev/null
+  fi
+else
+  echo "note: not a Debian system; install EGL/OSMesa OpenGL libraries yourself (see README)" >&2
+fi
+
+PY=${PYTHON:-python3}
+# torch first and pinned, so that nothing pulls a different build.
+$PY -m pip install -q "torch==2.13.0"
+$PY -m pip install -q -e ".[dev]"

@@ -1,0 +1,8 @@
+#!/usr/bin/env bash
+# Install csdream (Debian packages included) and run the whole test suite.
+# pytest's exit code 5 ("no tests collected") fails this script like any other failure.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/install.sh
+export MUJOCO_GL=${MUJOCO_GL:-egl}
+exec python3 -m pytest -q "$@"

@@ -1,0 +1,247 @@
+"""``csdream bench`` / ``python -m csdream_cli.bench``: what one train step costs on this machine.
+
+For a preset and world model it times one full train step on a random batch of the preset's shape
+(world-model update, behaviour update, both), counts its FLOPs with
+``torch.utils.flop_counter.FlopCounterMode``, measures this machine's dense matmul throughput in
+the same precision so the step's efficiency is a ratio to the hardware limit, and reports peak
+resident memory, parameter counts, environment and replay throughput, and the resulting
+environment steps per hour at the preset's train ratio.
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import statistics
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from .config import load_config, resolve_dict, validate
+from .config.variants import apply_variant
+
+
+def peak_rss_gb() -> float:
+    """Peak resident set size of this process in GB (Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
+
+
+def matmul_gflops(precision: str, device: torch.device, size: int = 2048, iters: int = 8) -> float:
+    """Median dense matmul GFLOP/s for ``size`` x ``size`` operands in ``precision``."""
+    dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+    a = torch.randn(size, size, device=device, dtype=dtype)
+    b = torch.randn(size, size, device=device, dtype=dtype)
+    a @ b
+    times = []
+    for _ in range(iters):
+        _sync(device)
+        t0 = time.perf_counter()
+        a @ b
+        _sync(device)
+        times.append(time.perf_counter() - t0)
+    return 2 * size**3 / statistics.median(times) / 1e9
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def random_batch(cfg: Any, obs_shape: tuple[int, ...], action_dim: int, discrete: bool, device: torch.device,
+                 seed: int = 0) -> dict[str, torch.Tensor]:
+    """A batch of the preset's shape (uint8 frames), as the replay would hand it to the agent."""
+    rng = np.random.default_rng(seed)
+    b, t = cfg.train.batch_size, cfg.train.batch_length
+    if discrete:
+        action = np.eye(action_dim, dtype=np.float32)[rng.integers(action_dim, size=(b, t))]
+    else:
+        action = rng.uniform(-1, 1, (b, t, action_dim)).astype(np.float32)
+    is_first = np.zeros((b, t), bool)
+    is_first[:, 0] = True
+    batch = {
+        "image": rng.integers(0, 256, (b, t, *obs_shape), dtype=np.uint8),
+        "action": action,
+        "reward": rng.normal(size=(b, t)).astype(np.float32),
+        "is_first": is_first,
+        "is_terminal": np.zeros((b, t), bool),
+    }
+    pin = device.type == "cuda"
+    return {k: (torch.from_numpy(v).pin_memory() if pin else torch.from_numpy(v)).to(device, non_blocking=pin)
+            for k, v in batch.items()}
+
+
+def _stats(times: list[float]) -> dict[str, float]:
+    return {"median_s": statistics.median(times), "min_s": min(times), "max_s": max(times)}
+
+
+def bench_config(preset: str, world_model: str | None, precision: str | None, overrides: list[str]):
+    """The preset's config with the benchmark's world model and precision applied."""
+    data = resolve_dict(preset, overrides)
+    if world_model == "rssm":
+        data = apply_variant(data, "dreamer")
+    elif world_model == "csrssm" and (data.get("world_model") or {}).get("name") == "rssm":
+        data = apply_variant(data, "csdreamer")
+    if precision is not None:
+        data.setdefault("agent", {})["precision"] = precision
+    return validate(data, source=preset)
+
+
+def run_benchmark(
+    preset: str = "walker_run_clean",
+    world_model: str | None = "csrssm",
+    precision: str = "fp32",
+    device: str = "cpu",
+    compile: bool = False,
+    iters: int = 3,
+    warmup: int = 1,
+    overrides: list[str] | None = None,
+    env_steps: int = 200,
+    threads: int | None = None,
+    log=print,
+) -> dict[str, Any]:
+    """Measure everything ``csdream bench`` prints; returns it as one dict."""
+    from gymnasium.spaces import Box, Discrete
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from .simulators import make as make_simulator
+    from .training.build import build_agent
+    from .training.device import resolve_device
+    from .training.evaluate import action_dim
+    from .training.replay import Replay
+
+    if threads:
+        torch.set_num_threads(threads)
+    torch_device = resolve_device(device)
+    overrides = list(overrides or [])
+    if compile:
+        overrides.append("agent.compile=true")
+    cfg = bench_config(preset, world_model, precision, overrides)
+    env = make_simulator(cfg, seed=0, split="train")
+    obs_shape, space = tuple(env.observation_space.shape), env.action_space
+    adim, discrete = action_dim(space), isinstance(space, Discrete)
+    agent = build_agent(cfg, obs_shape, space, torch_device)
+    batch = random_batch(cfg, obs_shape, adim, discrete, torch_device)
+    result: dict[str, Any] = {
+        "preset": preset, "world_model": cfg.world_model.name, "variant": getattr(cfg.world_model.params, "variant", ""),
+        "precision": precision, "device": str(torch_device), "compile": compile, "threads": torch.get_num_threads(),
+        "batch": [cfg.train.batch_size, cfg.train.batch_length, *obs_shape], "iters": iters, "warmup": warmup,
+    }
+    result["parameters"] = agent.parameter_counts()
+    log(f"benchmarking {cfg.world_model.name} ({result['variant']}) {precision} on {torch_device}, "
+        f"batch {cfg.train.batch_size}x{cfg.train.batch_length}, {torch.get_num_threads()} threads")
+    wm_times, beh_times, step_times = [], [], []
+    for i in range(warmup + iters):
+        _sync(torch_device)
+        t0 = time.perf_counter()
+        _, start = agent.train_world_model(batch)
+        _sync(torch_device)
+        t1 = time.perf_counter()
+        agent.train_behavior(start)
+        _sync(torch_device)
+        t2 = time.perf_counter()
+        if i >= warmup:
+            wm_times.append(t1 - t0)
+            beh_times.append(t2 - t1)
+            step_times.append(t2 - t0)
+        log(f"  iteration {i + 1}/{warmup + iters}{' (warm-up)' if i < warmup else ''}: "
+            f"world model {t1 - t0:.2f} s, behaviour {t2 - t1:.2f} s")
+    result["world_model_update"] = _stats(wm_times)
+    result["behavior_update"] = _stats(beh_times)
+    result["train_step"] = _stats(step_times)
+    # FLOPs of one step, counted on the eager modules (the counter sees every matmul and conv).
+    counter = FlopCounterMode(display=False)
+    with counter:
+        _, start = agent.train_world_model(batch)
+        wm_flops = counter.get_total_flops()
+        agent.train_behavior(start)
+    total_flops = counter.get_total_flops()
+    result["flops"] = {"world_model": wm_flops, "behavior": total_flops - wm_flops, "total": total_flops}
+    step_s = result["train_step"]["median_s"]
+    result["achieved_gflops"] = total_flops / step_s / 1e9
+    result["matmul_gflops"] = matmul_gflops(precision, torch_device)
+    result["efficiency"] = result["achieved_gflops"] / result["matmul_gflops"]
+    # Replay sampling: a buffer of random frames, batches as training draws them.
+    replay = Replay(20_000, obs_shape, adim)
+    frame = np.zeros(obs_shape, np.uint8)
+    for t in range(5_000):
+        replay.add(frame, np.zeros(adim, np.float32), 0.0, t % 500 == 0, False)
+    rng = np.random.default_rng(0)
+    times = []
+    for _ in range(10):
+        t0 = time.perf_counter()
+        replay.sample(cfg.train.batch_size, cfg.train.batch_length, rng)
+        times.append(time.perf_counter() - t0)
+    result["replay_sample_s"] = statistics.median(times)
+    # Environment throughput with the preset's simulator and distractor, random actions.
+    env_rate = None
+    if env_steps > 0:
+        env.reset(seed=0)
+        t0 = time.perf_counter()
+        for _ in range(env_steps):
+            act = space.sample() if not isinstance(space, Box) else rng.uniform(-1, 1, space.shape).astype(np.float32)
+            _, _, term, trunc, _ = env.step(act)
+            if term or trunc:
+                env.reset()
+        env_rate = env_steps / (time.perf_counter() - t0)
+    env.close()
+    result["env_agent_steps_per_s"] = env_rate
+    updates_per_agent_step = cfg.train.train_ratio / (cfg.train.batch_size * cfg.train.batch_length)
+    seconds_per_agent_step = updates_per_agent_step * (step_s + result["replay_sample_s"])
+    if env_rate:
+        seconds_per_agent_step += 1.0 / env_rate
+    repeat = int(getattr(cfg.simulator.params, "action_repeat", 1))
+    result["train_ratio"] = cfg.train.train_ratio
+    result["env_steps_per_hour"] = 3600.0 / seconds_per_agent_step * repeat
+    result["time_outside_updates"] = 1.0 - updates_per_agent_step * step_s / seconds_per_agent_step
+    result["peak_rss_gb"] = peak_rss_gb()
+    if torch_device.type == "cuda":
+        result["peak_gpu_memory_gb"] = torch.cuda.max_memory_allocated(torch_device) / 1024**3
+    return result
+
+
+def render(result: dict[str, Any], console) -> None:
+    """Print the benchmark as rich tables."""
+    from rich.table import Table
+
+    table = Table(title=f"csdream bench: {result['world_model']} {result['precision']} on {result['device']}")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    for key in ("world_model_update", "behavior_update", "train_step"):
+        s = result[key]
+        table.add_row(f"{key.replace('_', ' ')} (median [min, max])", f"{s['median_s']:.3f} s [{s['min_s']:.3f}, {s['max_s']:.3f}]")
+    f = result["flops"]
+    table.add_row("FLOPs per step (world model / behaviour / total)",
+                  f"{f['world_model'] / 1e12:.3f} / {f['behavior'] / 1e12:.3f} / {f['total'] / 1e12:.3f} TFLOP")
+    table.add_row("achieved GFLOP/s", f"{result['achieved_gflops']:.1f}")
+    table.add_row(f"matmul GFLOP/s ({result['precision']}, this machine)", f"{result['matmul_gflops']:.1f}")
+    table.add_row("step efficiency (achieved / matmul)", f"{result['efficiency']:.1%}")
+    table.add_row("peak RSS", f"{result['peak_rss_gb']:.2f} GB")
+    if "peak_gpu_memory_gb" in result:
+        table.add_row("peak GPU memory", f"{result['peak_gpu_memory_gb']:.2f} GB")
+    table.add_row("replay sample per batch", f"{result['replay_sample_s'] * 1e3:.2f} ms")
+    rate = result["env_agent_steps_per_s"]
+    table.add_row("environment agent steps/s", "-" if rate is None else f"{rate:.1f}")
+    table.add_row(f"env steps per hour at train ratio {result['train_ratio']:g}", f"{result['env_steps_per_hour']:,.0f}")
+    table.add_row("time outside updates", f"{result['time_outside_updates']:.1%}")
+    console.print(table)
+    params = Table(title="parameters")
+    params.add_column("module")
+    params.add_column("parameters", justify="right")
+    for name, count in result["parameters"].items():
+        params.add_row(name, f"{count:,}")
+    console.print(params)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m csdream_cli.bench`` runs the same command as ``csdream bench``."""
+    import sys
+
+    from .cli.app import app
+
+    app(["bench", *(sys.argv[1:] if argv is None else argv)])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""The ``csdream`` command line (Typer)."""

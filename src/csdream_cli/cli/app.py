@@ -1,0 +1,65 @@
+"""The ``csdream`` Typer application: one sub-command per module of this package."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import typer
+
+from .. import __version__
+from .common import err_console
+from .plugins import plugins_app
+from .presets import presets_app
+from .bench import bench
+from .evaluate import evaluate
+from .probe import probe
+from .train import train
+from .visualize import visualize
+
+app = typer.Typer(
+    name="csdream",
+    help="CsDreamer: model-based RL from pixels full of distractors (Collider-structure RSSM on DreamerV3).",
+    no_args_is_help=True,
+    rich_markup_mode="rich",
+    pretty_exceptions_show_locals=False,
+    add_completion=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"csdream {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="print the version and exit"),
+    debug: bool = typer.Option(False, "--debug", help="show full tracebacks instead of one-line errors"),
+) -> None:
+    """csdream: train, evaluate and analyse CsDreamer and its ablations."""
+    if debug:
+        os.environ["CSDREAM_DEBUG"] = "1"
+
+
+app.add_typer(plugins_app, name="plugins")
+app.add_typer(presets_app, name="presets")
+app.command("train")(train)
+app.command("eval")(evaluate)
+app.command("probe")(probe)
+app.command("visualize")(visualize)
+app.command("bench")(bench)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    try:
+        app()
+    except KeyboardInterrupt:
+        err_console.print("interrupted")
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

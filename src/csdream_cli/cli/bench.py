@@ -1,0 +1,38 @@
+"""``csdream bench``: time one train step, count its FLOPs, compare with this machine's matmul peak."""
+
+from __future__ import annotations
+
+import json
+
+import typer
+
+from ..errors import ConfigError
+from .common import console, handle_errors, set_option
+
+
+@handle_errors
+def bench(
+    preset: str = typer.Option("walker_run_clean", "--preset", "-p", help="preset whose shapes and sizes are benchmarked"),
+    world_model: str = typer.Option("csrssm", "--world-model", help="csrssm | rssm"),
+    precision: str = typer.Option("fp32", "--precision", help="fp32 | bf16 (autocast where safe)"),
+    device: str = typer.Option("cpu", "--device", help="auto | cpu | cuda"),
+    compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the networks"),
+    iters: int = typer.Option(3, "--iters", min=1, help="timed train steps"),
+    warmup: int = typer.Option(1, "--warmup", min=0, help="untimed train steps first"),
+    env_steps: int = typer.Option(200, "--env-steps", min=0, help="random-policy agent steps to time the simulator (0: skip)"),
+    threads: int = typer.Option(None, "--threads", help="torch threads (default: torch's choice)"),
+    overrides: list[str] = set_option(),
+    as_json: bool = typer.Option(False, "--json", help="also print everything as one JSON line"),
+) -> None:
+    """Benchmark one full train step (world model + behaviour) of a preset on this machine."""
+    from ..bench import render, run_benchmark
+
+    if world_model not in ("csrssm", "rssm"):
+        raise ConfigError(f"--world-model '{world_model}' is not csrssm or rssm")
+    if precision not in ("fp32", "bf16"):
+        raise ConfigError(f"--precision '{precision}' is not fp32 or bf16")
+    result = run_benchmark(preset, world_model, precision, device, compile, iters, warmup, overrides, env_steps,
+                           threads, log=lambda msg: console.print(msg, highlight=False))
+    render(result, console)
+    if as_json:
+        typer.echo(json.dumps(result))

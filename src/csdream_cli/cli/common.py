@@ -1,0 +1,64 @@
+"""What every command shares: error handling, consoles, and the ``--preset``/``--set`` options."""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import typer
+from rich.console import Console
+
+from ..errors import CsdreamError
+
+console = Console()
+err_console = Console(stderr=True)
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+PRESET_HELP = "preset name (see 'csdream presets list') or path to a YAML file"
+SET_HELP = "override a config value, e.g. --set world_model.lambda_mi=0.2 (repeatable; values are YAML)"
+
+
+def debug_enabled() -> bool:
+    return os.environ.get("CSDREAM_DEBUG", "") not in ("", "0")
+
+
+def fail(message: str, code: int = 2) -> None:
+    """Print one line on stderr and exit ``code`` (no traceback)."""
+    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def handle_errors(func: F) -> F:
+    """Turn :class:`CsdreamError` (and Ctrl-C) into one line and a non-zero exit, unless --debug."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except CsdreamError as exc:
+            if debug_enabled():
+                raise
+            fail(str(exc), getattr(exc, "exit_code", 2))
+        except KeyboardInterrupt:
+            err_console.print("interrupted")
+            raise typer.Exit(130) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+def preset_option(default: str | None = None) -> Any:
+    if default is None:
+        return typer.Option(..., "--preset", "-p", help=PRESET_HELP)
+    return typer.Option(default, "--preset", "-p", help=PRESET_HELP)
+
+
+def set_option() -> Any:
+    return typer.Option([], "--set", "-s", help=SET_HELP, metavar="KEY=VALUE")
+
+
+def stdout_is_terminal() -> bool:
+    return sys.stdout.isatty()

@@ -1,0 +1,93 @@
+"""``csdream eval RUN_DIR``: deterministic evaluation episodes, optionally on held-out videos."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import typer
+from rich.progress import Progress
+from rich.table import Table
+
+from ..errors import ConfigError
+from ..rundir import atomic_write_json
+from .common import console, handle_errors
+
+
+def _check_split(cfg, split: str) -> None:
+    if split not in ("train", "eval"):
+        raise ConfigError(f"--distractor-split '{split}' is not 'train' or 'eval'")
+    if split == "eval" and getattr(cfg.distractor.params, "split_ratio", None) is None:
+        raise ConfigError(
+            f"this run's distractor '{cfg.distractor.name}' has no train/eval split "
+            "(simulator.distractor.split_ratio is null), so there are no held-out videos; use --distractor-split train"
+        )
+
+
+@handle_errors
+def evaluate(
+    run_dir: Path = typer.Argument(..., help="a run directory made by 'csdream train'"),
+    episodes: int = typer.Option(10, "--episodes", "-n", min=1, help="evaluation episodes"),
+    checkpoint: str = typer.Option("latest", "--checkpoint", help="'latest' or the env step of a checkpoint"),
+    video: bool = typer.Option(False, "--video", help="also write an MP4 of the first episode (what the agent saw)"),
+    seed: int = typer.Option(None, "--seed", help="evaluation seed (default: the run's seed)"),
+    distractor_split: str = typer.Option("train", "--distractor-split", help="train | eval: background videos to use (Appendix E.4)"),
+    explore: bool = typer.Option(False, "--explore", help="sample actions instead of the deterministic policy mode"),
+    device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
+) -> None:
+    """Evaluate a checkpoint: prints mean ± std return and writes eval/<step>.json (and .mp4 with --video)."""
+    from ..config import validate
+    from ..media import write_mp4
+    from ..rundir import RunDir
+    from ..simulators import make as make_simulator
+    from ..training.build import load_run
+    from ..training.device import resolve_device
+    from ..training.loop import episode_seed
+
+    run = RunDir.open(run_dir)
+    cfg = validate(run.config_dict())
+    _check_split(cfg, distractor_split)
+    torch_device = resolve_device(device)
+    loaded = load_run(run.path, checkpoint, torch_device)
+    seed = cfg.seed if seed is None else seed
+    env = make_simulator(cfg, seed=seed + 1, split="eval" if distractor_split == "eval" else "train")
+    returns, lengths, first = [], [], None
+    try:
+        with Progress(console=console, transient=True) as progress:
+            task = progress.add_task(f"eval {loaded.checkpoint.name}", total=episodes)
+            for i in range(episodes):
+                from ..training.evaluate import rollout
+
+                ep = rollout(loaded.agent, env, seed=episode_seed(seed, f"evalcmd-{distractor_split}", i),
+                             explore=explore, record=video and i == 0, device=torch_device)
+                returns.append(ep.total_reward)
+                lengths.append(ep.length)
+                if i == 0:
+                    first = ep
+                progress.update(task, advance=1, description=f"eval: last return {ep.total_reward:.1f}")
+    finally:
+        env.close()
+    result = {
+        "checkpoint": loaded.checkpoint.name,
+        "step": loaded.step,
+        "episodes": episodes,
+        "returns": returns,
+        "lengths": lengths,
+        "return_mean": float(np.mean(returns)),
+        "return_std": float(np.std(returns)),
+        "distractor_split": distractor_split,
+        "policy": "explore" if explore else "mode",
+        "seed": seed,
+    }
+    out = run.inside(f"eval/{loaded.step}.json")
+    if video and first is not None and first.frames:
+        path = write_mp4(first.frames, run.inside(f"eval/{loaded.step}.mp4"), fps=30, scale=4)
+        result["video"] = str(path.relative_to(run.path.resolve()))
+    atomic_write_json(out, result)
+    table = Table(title=f"evaluation of {run.path} at step {loaded.step}")
+    for col in ("episodes", "return (mean ± std)", "min", "max", "split"):
+        table.add_column(col)
+    table.add_row(str(episodes), f"{result['return_mean']:.1f} ± {result['return_std']:.1f}",
+                  f"{min(returns):.1f}", f"{max(returns):.1f}", distractor_split)
+    console.print(table)
+    console.print(f"wrote {out}" + (f" and {result['video']}" if "video" in result else ""), highlight=False)

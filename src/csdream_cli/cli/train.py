@@ -1,0 +1,141 @@
+"""``csdream train``: train CsDreamer, its ablations or the DreamerV3 baseline; re-run to resume."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import typer
+from rich.table import Table
+
+from ..config import ResolvedConfig, load_config, resolve_dict, validate
+from ..config.loader import apply_overrides
+from ..errors import RunDirError
+from ..rundir import RunDir
+from .common import PRESET_HELP, console, handle_errors, set_option
+
+
+def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_flatten(value, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+def config_changes(old: dict[str, Any], new: dict[str, Any]) -> dict[str, tuple[Any, Any]]:
+    """Dotted keys whose values differ between two resolved configs."""
+    a, b = _flatten(old), _flatten(new)
+    return {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)}
+
+
+def default_run_dir(preset: str, seed: int) -> Path:
+    return Path("runs") / f"{Path(preset).stem}-seed{seed}"
+
+
+def resolve_run(
+    preset: str | None, overrides: list[str], run_dir: Path | None, seed: int | None, steps: int | None, device: str | None
+) -> tuple[ResolvedConfig, Path, bool]:
+    """The config and run folder of a ``train`` call, and whether it resumes an existing run."""
+    extra = list(overrides)
+    if seed is not None:
+        extra.append(f"seed={seed}")
+    if steps is not None:
+        extra.append(f"train.steps={steps}")
+    if device is not None:
+        extra.append(f"device={device}")
+    if run_dir is not None and RunDir.is_run(run_dir):
+        run = RunDir.open(run_dir)
+        saved = validate(run.config_dict(), source=str(run.config_path))
+        base = resolve_dict(preset) if preset is not None else run.config_dict()
+        wanted = validate(apply_overrides(base, extra), source=preset or str(run.config_path))
+        for section in ("simulator", "world_model"):
+            old, new = getattr(saved, section).name, getattr(wanted, section).name
+            if old != new:
+                raise RunDirError(
+                    f"{run.path} was trained with {section.replace('_', ' ')} '{old}'; resuming it with '{new}' "
+                    "is refused: use a new --run-dir"
+                )
+        changed = {k: v for k, v in config_changes(saved.raw, wanted.raw).items() if k != "description"}
+        refused = {k: v for k, v in changed.items() if not k.startswith(("train.", "device"))}
+        if refused:
+            key, (old_v, new_v) = next(iter(refused.items()))
+            more = f" (and {len(refused) - 1} more)" if len(refused) > 1 else ""
+            raise RunDirError(
+                f"{run.path} was trained with {key}={old_v!r}, this command asks for {new_v!r}{more}; "
+                "only train.* settings may change on resume: use a new --run-dir"
+            )
+        for key, (old_v, new_v) in changed.items():
+            console.print(f"resume: {key}: {old_v!r} -> {new_v!r}", highlight=False)
+        return wanted, run.path, True
+    if preset is None:
+        raise RunDirError("--preset is required to start a new run (or --run-dir of an existing run to resume it)")
+    cfg = load_config(preset, extra)
+    path = run_dir if run_dir is not None else default_run_dir(preset, cfg.seed)
+    if RunDir.is_run(path):
+        return resolve_run(preset, overrides, path, seed, steps, device)
+    return cfg, path, False
+
+
+@handle_errors
+def train(
+    preset: str = typer.Option(None, "--preset", "-p", help=f"{PRESET_HELP} (not needed to resume an existing --run-dir)"),
+    overrides: list[str] = set_option(),
+    steps: int = typer.Option(None, "--steps", help="environment steps to train for (sets train.steps)"),
+    seed: int = typer.Option(None, "--seed", help="master seed (sets seed)"),
+    run_dir: Path = typer.Option(None, "--run-dir", "-o", help="run directory (default: runs/<preset>-seed<seed>); an existing one is resumed"),
+    device: str = typer.Option(None, "--device", help="auto | cpu | cuda (default: the config's, auto)"),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="show the progress bar"),
+) -> None:
+    """Train a world model and agent; running the same command again resumes from the last checkpoint."""
+    from ..training.device import resolve_device
+    from ..training.loop import Trainer
+
+    cfg, path, resuming = resolve_run(preset, overrides, run_dir, seed, steps, device)
+    torch_device = resolve_device(cfg.device)
+    if resuming:
+        run = RunDir.open(path)
+        console.print(f"resuming run [bold]{path}[/]", highlight=False)
+    else:
+        run = RunDir.create(
+            path,
+            cfg.to_yaml(),
+            {"preset": preset, "seed": cfg.seed, "device": str(torch_device),
+             "world_model": cfg.world_model.name, "simulator": cfg.simulator.name,
+             "distractor": cfg.distractor.name},
+        )
+        console.print(f"new run [bold]{path}[/] ({cfg.world_model.name} on {cfg.simulator.name}, device {torch_device})",
+                      highlight=False)
+    trainer = Trainer(cfg, run, torch_device, console)
+    run.update_info(simulator_info=getattr(trainer.env, "run_info", {}), device=str(torch_device))
+    run.update_info(status="running")
+    summary = trainer.train(cfg.train.steps, show_progress=progress)
+    finished = summary["env_steps"] >= cfg.train.steps and not summary.get("stopped_by")
+    run.update_info(status="finished" if finished else "stopped", env_steps=summary["env_steps"],
+                    updates=summary["updates"], episodes=summary["episodes"])
+    _print_summary(summary)
+
+
+def _print_summary(summary: dict[str, Any]) -> None:
+    table = Table(title="training summary", show_header=False)
+    for key in ("run_dir", "env_steps", "updates", "episodes", "last_return", "resumed_from", "seconds"):
+        value = summary.get(key)
+        if isinstance(value, float):
+            value = f"{value:.2f}"
+        table.add_row(key, str(value))
+    metrics = summary.get("final_metrics", {})
+    for key in ("wm/loss", "wm/mi_upper_bound", "eval/return_mean"):
+        if key in metrics:
+            table.add_row(key, f"{metrics[key]:.4g}")
+    console.print(table)
+    if summary.get("stopped_by"):
+        console.print(
+            f"stopped by {summary['stopped_by']} at env step {summary['env_steps']}; a checkpoint was written. "
+            f"Resume with: csdream train --run-dir {summary['run_dir']}",
+            highlight=False,
+        )
+    console.print(json.dumps({k: summary[k] for k in ("run_dir", "env_steps", "updates", "episodes")}), highlight=False)

@@ -1,0 +1,67 @@
+"""``csdream visualize RUN_DIR``: Figure 8 -- reconstructions from (s, c), c only, s only, imagined."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ..errors import ConfigError
+from ..rundir import RunDir, atomic_write_json
+from .common import console, handle_errors
+
+
+def parse_timesteps(text: str | None, length: int, count: int = 10) -> list[int]:
+    """``"0,10,20"`` -> [0, 10, 20]; default: ``count`` evenly spaced steps of the trajectory."""
+    if not text:
+        import numpy as np
+
+        return sorted(set(np.linspace(0, length - 1, min(count, length)).round().astype(int).tolist()))
+    try:
+        steps = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise ConfigError(f"--timesteps '{text}' is not a comma-separated list of integers") from None
+    bad = [t for t in steps if not 0 <= t < length]
+    if bad or not steps:
+        raise ConfigError(f"--timesteps {bad or text}: the trajectory has steps 0..{length - 1}")
+    return steps
+
+
+@handle_errors
+def visualize(
+    run_dir: Path = typer.Argument(..., help="a run directory made by 'csdream train'"),
+    checkpoint: str = typer.Option("latest", "--checkpoint", help="'latest' or the env step of a checkpoint"),
+    timesteps: str = typer.Option(None, "--timesteps", help="comma-separated steps shown in the PNG (default: 10 evenly spaced)"),
+    length: int = typer.Option(100, "--length", min=6, help="agent steps of the sampled trajectory"),
+    context: int = typer.Option(5, "--context", min=1, help="posterior steps before open-loop imagination (the paper: 5)"),
+    seed: int = typer.Option(0, "--seed", help="seed of the sampled trajectory"),
+    device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
+) -> None:
+    """Write visualize/<step>.png (rows: truth, joint, c only, s only, imagined) and an MP4 of the rows."""
+    from ..analysis.visualize import ROW_NAMES, grid_rows, reconstruction_rows, side_by_side_frames
+    from ..media import image_grid, write_mp4, write_png
+    from ..simulators import make as make_simulator
+    from ..training.build import load_run
+    from ..training.device import resolve_device
+    from ..training.evaluate import rollout
+    from ..training.loop import episode_seed
+
+    torch_device = resolve_device(device)
+    run = RunDir.open(run_dir)
+    loaded = load_run(run.path, checkpoint, torch_device)
+    env = make_simulator(loaded.cfg, seed=seed + 11, split="eval")
+    try:
+        episode = rollout(loaded.agent, env, seed=episode_seed(seed, "visualize", 0), record=True, device=torch_device)
+    finally:
+        env.close()
+    arrays = episode.arrays()
+    n = min(length, len(arrays["image"]))
+    rows = reconstruction_rows(loaded.agent.world_model, arrays["image"][:n], arrays["action"][:n], context, torch_device)
+    steps = parse_timesteps(timesteps, n)
+    out = run.inside("visualize")
+    png = write_png(image_grid(grid_rows(rows, steps), scale=2), out / f"{loaded.step}.png")
+    mp4 = write_mp4(side_by_side_frames(rows), out / f"{loaded.step}.mp4", fps=15, scale=3)
+    atomic_write_json(out / f"{loaded.step}.json", {"rows": [ROW_NAMES[r] for r in rows], "timesteps": steps,
+                                                    "context": context, "checkpoint": loaded.checkpoint.name})
+    console.print("rows: " + " | ".join(ROW_NAMES[r] for r in rows), highlight=False)
+    console.print(f"wrote {png} and {mp4}", highlight=False)

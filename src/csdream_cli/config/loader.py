@@ -1,0 +1,212 @@
+"""Presets, ``extends``, ``--set`` overrides, and validation into typed objects.
+
+``load_config("walker_run_gb", ["world_model.lambda_mi=0.2"])`` reads ``presets/walker_run_gb.yaml``
+(or a YAML path), merges the presets it ``extends``, applies the dotted overrides (values parsed as
+YAML), and validates every section with its schema: the top level and ``train`` with
+:mod:`csdream_cli.config.schema`, ``agent`` with :class:`csdream_cli.agent.config.AgentConfig`, and
+``simulator``, ``simulator.distractor`` and ``world_model`` with the schema of the plugin each
+names. Any mistake is one :class:`~csdream_cli.errors.ConfigError` line.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import BaseModel, ValidationError
+
+from .. import registry
+from ..errors import ConfigError, CsdreamError
+from .base import PluginConfig
+from .errors import format_validation_error
+from .presets import find_preset
+
+__all__ = ["Section", "ResolvedConfig", "load_config", "resolve_dict", "parse_override", "validate"]
+
+
+@dataclass(frozen=True)
+class Section:
+    """A plugin section: the plugin's name and its validated parameters."""
+
+    name: str
+    params: PluginConfig
+
+
+@dataclass(frozen=True)
+class ResolvedConfig:
+    """A fully resolved, validated run configuration.
+
+    ``raw`` is the complete dict (defaults filled in) that is written to a run's ``config.yaml``
+    and from which the same config can be rebuilt with :func:`validate`.
+    """
+
+    raw: dict[str, Any]
+    seed: int
+    device: str
+    simulator: Section
+    distractor: Section
+    world_model: Section
+    agent: Any  # csdream_cli.agent.config.AgentConfig
+    train: Any  # csdream_cli.config.schema.TrainConfig
+    source: str = ""
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.raw, sort_keys=False)
+
+
+# --------------------------------------------------------------------------- reading YAML
+
+
+def read_yaml(path: Path) -> dict[str, Any]:
+    """Read one YAML mapping; syntax errors name the file, line and column."""
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read config file {path}: {exc.strerror}") from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark else str(path)
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"{where}: invalid YAML: {problem}") from exc
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a config must be a YAML mapping, got {type(data).__name__}")
+    return data
+
+
+def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """Recursively merge ``override`` into a copy of ``base`` (mappings merge, the rest replaces)."""
+    out = copy.deepcopy(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _resolve_extends(path: Path, chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    if path in chain:
+        cycle = " -> ".join(p.stem for p in (*chain, path))
+        raise ConfigError(f"preset 'extends' forms a cycle: {cycle}")
+    data = read_yaml(path)
+    parent = data.pop("extends", None)
+    if parent is None:
+        return data
+    if not isinstance(parent, str):
+        raise ConfigError(f"{path}: 'extends' must be a preset name or path, got {parent!r}")
+    parent_path = find_preset(parent, relative_to=path.parent)
+    return deep_merge(_resolve_extends(parent_path, (*chain, path)), data)
+
+
+# --------------------------------------------------------------------------- overrides
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Parse ``a.b.c=value`` into (["a", "b", "c"], YAML-typed value)."""
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or not key or any(not part for part in key.split(".")):
+        raise ConfigError(f"--set '{text}' is not KEY=VALUE (for example --set world_model.lambda_mi=0.2)")
+    try:
+        parsed = yaml.safe_load(value) if value.strip() else None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--set {key}: value '{value}' is not valid YAML") from exc
+    return key.split("."), parsed
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str] | tuple[str, ...]) -> dict[str, Any]:
+    out = copy.deepcopy(data)
+    for text in overrides:
+        keys, value = parse_override(text)
+        node = out
+        for depth, key in enumerate(keys[:-1]):
+            child = node.get(key)
+            if child is None:
+                child = node[key] = {}
+            if not isinstance(child, dict):
+                path = ".".join(keys[: depth + 1])
+                raise ConfigError(f"--set {'.'.join(keys)}: '{path}' is {child!r}, not a section")
+            node = child
+        node[keys[-1]] = value
+    return out
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _validate_model(model: type[BaseModel], data: Any, prefix: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix or 'config'}: expected a mapping of keys, got {data!r}")
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc, model, prefix)) from None
+
+
+def _plugin_section(kind: str, data: Any, prefix: str, nested: tuple[str, ...] = ()) -> tuple[Section, dict]:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix}: expected a mapping with a 'name', got {data!r}")
+    name = data.get("name")
+    if not isinstance(name, str):
+        choices = ", ".join(registry.names(kind))
+        raise ConfigError(f"{prefix}.name is missing; choose from: {choices}")
+    try:
+        plugin = registry.get(kind, name)
+    except CsdreamError as exc:
+        raise ConfigError(f"{prefix}.name: {exc}") from None
+    params = {k: v for k, v in data.items() if k != "name" and k not in nested}
+    validated = _validate_model(plugin.config, params, prefix)
+    dumped = {"name": name, **validated.model_dump(mode="json")}
+    return Section(name, validated), dumped
+
+
+def validate(data: dict[str, Any], source: str = "") -> ResolvedConfig:
+    """Validate a merged config dict into a :class:`ResolvedConfig`."""
+    from ..agent.config import AgentConfig  # the agent package is heavier; imported on demand
+    from .schema import RunConfig, TrainConfig
+
+    top = _validate_model(RunConfig, data, "")
+    simulator, sim_raw = _plugin_section("simulator", top.simulator, "simulator", nested=("distractor",))
+    distractor_data = top.simulator.get("distractor", {"name": "none"})
+    distractor, dis_raw = _plugin_section("distractor", distractor_data, "simulator.distractor")
+    world_model, wm_raw = _plugin_section("world_model", top.world_model, "world_model")
+    agent = _validate_model(AgentConfig, top.agent, "agent")
+    train = _validate_model(TrainConfig, top.train, "train")
+    raw = {
+        "description": top.description,
+        "seed": top.seed,
+        "device": top.device,
+        "simulator": {**sim_raw, "distractor": dis_raw},
+        "world_model": wm_raw,
+        "agent": agent.model_dump(mode="json"),
+        "train": train.model_dump(mode="json"),
+    }
+    return ResolvedConfig(
+        raw=raw,
+        seed=top.seed,
+        device=top.device,
+        simulator=simulator,
+        distractor=distractor,
+        world_model=world_model,
+        agent=agent,
+        train=train,
+        source=source,
+    )
+
+
+def resolve_dict(preset: str, overrides: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:
+    """The merged (``extends`` + overrides) but not yet validated config dict of a preset or file."""
+    path = find_preset(preset)
+    return apply_overrides(_resolve_extends(path), overrides)
+
+
+def load_config(preset: str, overrides: list[str] | tuple[str, ...] = ()) -> ResolvedConfig:
+    """Load a preset name or YAML path, apply ``--set`` overrides, and validate everything."""
+    return validate(resolve_dict(preset, overrides), source=preset)

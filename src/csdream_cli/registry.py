@@ -1,0 +1,165 @@
+"""The plugin registry: world models, simulators and distractors found through entry points.
+
+csdream's own built-ins are registered through the very same entry points (see ``pyproject.toml``),
+so a plugin package that a user ``pip install``s is found exactly as the built-ins are. An entry
+point names a :class:`Plugin` object::
+
+    [project.entry-points."csdream.simulators"]
+    bullet = "csdream_pybullet:PLUGIN"
+
+A plugin module is imported only when its plugin is selected (:func:`get`) or listed
+(:func:`list_plugins`); one that fails to import is reported as broken and never breaks the rest.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata as md
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from .config.base import PluginConfig
+from .errors import PluginError, unknown_name
+
+#: kind -> entry-point group
+GROUPS: dict[str, str] = {
+    "world_model": "csdream.world_models",
+    "simulator": "csdream.simulators",
+    "distractor": "csdream.distractors",
+}
+
+#: Names that official plugin packages provide, so a preset that needs one can say what to install.
+KNOWN_PACKAGES: dict[tuple[str, str], str] = {
+    ("simulator", "bullet"): "csdream-pybullet (pip install ./plugins/csdream-pybullet)",
+    ("simulator", "atari"): "csdream-atari (pip install ./plugins/csdream-atari)",
+    ("simulator", "carla"): "a CARLA simulator plugin (none ships with csdream)",
+}
+
+
+@dataclass(frozen=True)
+class Plugin:
+    """What an entry point provides.
+
+    Attributes:
+        name: the name users type in configs (``simulator.name: dmc``).
+        config: the :class:`PluginConfig` subclass that validates this plugin's config section;
+            every field has a default.
+        factory: called with the validated config (and kind-specific keyword arguments) to build
+            the object: a simulator, a distractor source or a world model.
+        description: one line for ``csdream plugins list``.
+        extra: kind-specific declarations (e.g. a simulator's true-state description).
+    """
+
+    name: str
+    config: type[PluginConfig]
+    factory: Callable[..., Any]
+    description: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class PluginInfo:
+    """One registered entry point, imported or not, for listing."""
+
+    name: str
+    kind: str
+    group: str
+    distribution: str
+    version: str
+    value: str
+    plugin: Plugin | None = None
+    error: str | None = None
+
+    @property
+    def broken(self) -> bool:
+        return self.error is not None
+
+    @property
+    def description(self) -> str:
+        return self.plugin.description if self.plugin else ""
+
+
+def _check_kind(kind: str) -> str:
+    if kind not in GROUPS:
+        raise PluginError(unknown_name("plugin kind", kind, GROUPS))
+    return GROUPS[kind]
+
+
+def entry_points(kind: str) -> dict[str, md.EntryPoint]:
+    """The entry points registered for ``kind``, by name (duplicates of one value collapsed)."""
+    group = _check_kind(kind)
+    found: dict[str, md.EntryPoint] = {}
+    for ep in md.entry_points(group=group):
+        found.setdefault(ep.name, ep)
+    return found
+
+
+def _load(kind: str, ep: md.EntryPoint) -> Plugin:
+    try:
+        obj = ep.load()
+    except Exception as exc:  # a broken plugin must not break the CLI
+        raise PluginError(
+            f"{kind.replace('_', ' ')} plugin '{ep.name}' ({ep.value}) failed to import: "
+            f"{type(exc).__name__}: {exc}"
+        ) from exc
+    if not isinstance(obj, Plugin):
+        raise PluginError(
+            f"{kind.replace('_', ' ')} plugin '{ep.name}' ({ep.value}) is a {type(obj).__name__}, "
+            "not a csdream_cli.registry.Plugin"
+        )
+    if obj.name != ep.name:
+        raise PluginError(
+            f"{kind.replace('_', ' ')} plugin entry point '{ep.name}' provides a plugin named '{obj.name}'"
+        )
+    return obj
+
+
+_CACHE: dict[tuple[str, str], Plugin] = {}
+
+
+def get(kind: str, name: str) -> Plugin:
+    """The plugin ``name`` of ``kind``; unknown names fail with a did-you-mean."""
+    key = (kind, name)
+    if key in _CACHE:
+        return _CACHE[key]
+    eps = entry_points(kind)
+    if name not in eps:
+        msg = unknown_name(kind.replace("_", " "), name, eps)
+        if key in KNOWN_PACKAGES:
+            msg += f"; '{name}' is provided by {KNOWN_PACKAGES[key]}"
+        raise PluginError(msg)
+    plugin = _load(kind, eps[name])
+    _CACHE[key] = plugin
+    return plugin
+
+
+def names(kind: str) -> list[str]:
+    """Registered names of ``kind`` (without importing them)."""
+    return sorted(entry_points(kind))
+
+
+def list_plugins(kinds: list[str] | None = None) -> list[PluginInfo]:
+    """Every registered plugin, imported to read its description; broken ones carry their error."""
+    infos: list[PluginInfo] = []
+    for kind in kinds or list(GROUPS):
+        for name, ep in sorted(entry_points(kind).items()):
+            dist = getattr(ep, "dist", None)
+            info = PluginInfo(
+                name=name,
+                kind=kind,
+                group=GROUPS[kind],
+                distribution=dist.name if dist else "?",
+                version=dist.version if dist else "?",
+                value=ep.value,
+            )
+            try:
+                info.plugin = get(kind, name)
+            except PluginError as exc:
+                info.error = str(exc)
+            infos.append(info)
+    return infos
+
+
+def clear_cache() -> None:
+    """Forget imported plugins (tests that install a plugin distribution call this)."""
+    _CACHE.clear()

@@ -1,0 +1,55 @@
+"""Build the agent of a config, and reopen the agent of a run from one of its checkpoints."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import torch
+
+from .. import registry
+from ..config import ResolvedConfig, validate
+from ..rundir import RunDir
+from .checkpoint import check_compatible, load_checkpoint
+
+
+def build_agent(cfg: ResolvedConfig, obs_shape: tuple[int, ...], action_space: gym.Space, device: torch.device) -> Any:
+    """The world model named by ``cfg`` wrapped in a DreamerV3 behaviour-learning agent."""
+    from ..agent import Agent
+
+    plugin = registry.get("world_model", cfg.world_model.name)
+    world_model = plugin.factory(cfg.world_model.params, obs_shape=tuple(obs_shape), action_space=action_space)
+    return Agent(world_model, cfg.agent, action_space, device)
+
+
+@dataclass
+class LoadedRun:
+    """A run reopened for analysis: its config, agent (in eval mode) and checkpoint."""
+
+    run: RunDir
+    cfg: ResolvedConfig
+    agent: Any
+    checkpoint: Path
+    step: int
+    data: dict[str, Any]
+
+
+def load_run(path: Path, checkpoint: str | int = "latest", device: torch.device | str = "cpu") -> LoadedRun:
+    """Reopen ``path`` and load ``checkpoint`` (``latest`` or an env step) into a fresh agent."""
+    from ..simulators import make as make_simulator
+
+    run = RunDir.open(Path(path))
+    cfg = validate(run.config_dict(), source=str(run.config_path))
+    ckpt_path = run.find_checkpoint(checkpoint)
+    data = load_checkpoint(ckpt_path, map_location=device)
+    check_compatible(data, ckpt_path, cfg.world_model.name, cfg.simulator.name)
+    env = make_simulator(cfg, seed=cfg.seed, split="eval")
+    try:
+        agent = build_agent(cfg, env.observation_space.shape, env.action_space, torch.device(device))
+    finally:
+        env.close()
+    agent.load_state_dict(data["agent"])
+    step = int(data.get("counters", {}).get("env_steps", 0))
+    return LoadedRun(run=run, cfg=cfg, agent=agent, checkpoint=ckpt_path, step=step, data=data)

@@ -1,0 +1,77 @@
+"""Metrics to ``metrics.jsonl`` (one JSON object per logged step) and to TensorBoard."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from ..rundir import atomic_write_text
+
+
+def read_metrics(path: Path) -> list[dict[str, Any]]:
+    """Every complete line of a metrics file (a torn last line is ignored)."""
+    rows = []
+    if not Path(path).is_file():
+        return rows
+    for line in Path(path).read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(row, dict):
+            rows.append(row)
+    return rows
+
+
+def repair_metrics(path: Path) -> int:
+    """Drop a torn or unparsable line left by a crash; returns the last logged step (or -1)."""
+    path = Path(path)
+    if not path.is_file():
+        return -1
+    text = path.read_text()
+    rows = read_metrics(path)
+    good = "".join(json.dumps(r) + "\n" for r in rows)
+    if good != text:
+        atomic_write_text(path, good)
+    return max((int(r.get("step", -1)) for r in rows), default=-1)
+
+
+def _clean(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)  # JSON has no NaN/Inf; keep it readable
+    return value
+
+
+class MetricsLogger:
+    """Append-only JSONL log plus TensorBoard scalars. Steps only ever increase."""
+
+    def __init__(self, metrics_path: Path, tensorboard_dir: Path | None = None) -> None:
+        self.path = Path(metrics_path)
+        self.last_step = repair_metrics(self.path)
+        self._file = self.path.open("a", buffering=1)
+        self._writer = None
+        if tensorboard_dir is not None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._writer = SummaryWriter(str(tensorboard_dir))
+
+    def log(self, step: int, values: dict[str, Any]) -> None:
+        """Write one line for ``step``; a step not beyond the last logged one is merged away."""
+        if step <= self.last_step:
+            return
+        row = {"step": int(step), **{k: _clean(v) for k, v in values.items()}}
+        self._file.write(json.dumps(row) + "\n")
+        self._file.flush()
+        self.last_step = step
+        if self._writer is not None:
+            for key, value in values.items():
+                if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+                    self._writer.add_scalar(key, value, step)
+            self._writer.flush()
+
+    def close(self) -> None:
+        self._file.close()
+        if self._writer is not None:
+            self._writer.close()

@@ -1,0 +1,182 @@
+"""Uniform sequence replay over a preallocated uint8 ring, with finished episodes saved to disk.
+
+Every step is appended to one preallocated ring of capacity ``capacity`` transitions (frames stay
+uint8 until the batch reaches the device). When the ring is full the oldest *episodes* are
+evicted. Sequences of ``batch_length`` consecutive steps are sampled uniformly among the stored
+steps; like DreamerV3 v1's replay, a sequence may cross an episode boundary and ``is_first``
+tells the world model where to reset its state.
+
+Each finished episode is written atomically to ``replay/ep_<index>_<env step>_<length>.npz``
+(compressed) the moment it ends, so a crash loses at most the unfinished episode; on resume the
+saved episodes are loaded back, newest last, up to the capacity.
+
+Storage convention (see :mod:`csdream_cli.world_models.base`): at index t, ``image`` is o_t,
+``action`` the action that produced o_t (zeros where ``is_first``), ``reward`` the reward received
+on arriving at o_t, ``is_first`` and ``is_terminal`` flags.
+"""
+
+from __future__ import annotations
+
+import io
+import re
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from ..rundir import atomic_write_bytes
+
+_EPISODE = re.compile(r"^ep_(\d+)_(\d+)_(\d+)\.npz$")
+KEYS = ("image", "action", "reward", "is_first", "is_terminal")
+
+
+class Replay:
+    """A ring buffer of transitions with episode-level eviction and on-disk episodes."""
+
+    def __init__(
+        self,
+        capacity: int,
+        obs_shape: tuple[int, ...],
+        action_dim: int,
+        directory: Path | None = None,
+        memmap_path: Path | None = None,
+    ) -> None:
+        self.capacity = int(capacity)
+        self.directory = Path(directory) if directory is not None else None
+        if memmap_path is not None:
+            memmap_path.parent.mkdir(parents=True, exist_ok=True)
+            self.image = np.lib.format.open_memmap(
+                memmap_path, mode="w+", dtype=np.uint8, shape=(self.capacity, *obs_shape)
+            )
+        else:
+            # np.zeros is backed by untouched (lazily committed) pages: memory grows with the data.
+            self.image = np.zeros((self.capacity, *obs_shape), np.uint8)
+        self.action = np.zeros((self.capacity, action_dim), np.float32)
+        self.reward = np.zeros((self.capacity,), np.float32)
+        self.is_first = np.zeros((self.capacity,), bool)
+        self.is_terminal = np.zeros((self.capacity,), bool)
+        self._write = 0  # next ring slot
+        self._size = 0  # stored transitions
+        self._episodes: deque[int] = deque()  # lengths of stored episodes, oldest first (last may be open)
+        self._open_start: int | None = None  # ring slot where the current episode began
+        self._open_len = 0
+        self.saved_episodes = 0  # episodes written to disk (their index continues across resumes)
+
+    def __len__(self) -> int:
+        return self._size
+
+    # ------------------------------------------------------------------ adding
+
+    def add(self, image: np.ndarray, action: np.ndarray, reward: float, is_first: bool, is_terminal: bool) -> None:
+        """Append one transition; ``is_first`` starts a new episode."""
+        if is_first:
+            self._open_start, self._open_len = self._write, 0
+            self._episodes.append(0)
+        elif self._open_start is None:
+            raise ValueError("the first transition of an episode must have is_first=True")
+        self._reserve(1)
+        i = self._write
+        self.image[i] = image
+        self.action[i] = action
+        self.reward[i] = reward
+        self.is_first[i] = is_first
+        self.is_terminal[i] = is_terminal
+        self._advance(1)
+
+    def add_episode(self, episode: dict[str, np.ndarray]) -> None:
+        """Append a whole finished episode at once (used when loading saved episodes)."""
+        length = min(len(episode["reward"]), self.capacity)
+        self._episodes.append(0)
+        self._reserve(length)
+        idx = (self._write + np.arange(length)) % self.capacity
+        for key in KEYS:
+            getattr(self, key)[idx] = episode[key][-length:]
+        self.is_first[idx[0]] = True
+        self._advance(length)
+
+    def _advance(self, n: int) -> None:
+        self._write = (self._write + n) % self.capacity
+        self._size += n
+        self._open_len += n
+        self._episodes[-1] += n
+
+    def _reserve(self, n: int) -> None:
+        # Evict whole episodes, oldest first, until n slots are free; never the one being written.
+        while self._size + n > self.capacity and len(self._episodes) > 1:
+            self._size -= self._episodes.popleft()
+        overflow = self._size + n - self.capacity
+        if overflow > 0:  # the open episode alone is longer than the capacity: drop its oldest steps
+            self._episodes[0] -= overflow
+            self._size -= overflow
+
+    def finish_episode(self, env_step: int) -> Path | None:
+        """Save the episode that just ended to disk (atomically) and close it."""
+        if self._open_start is None or not self._episodes or self._episodes[-1] == 0:
+            return None
+        length = self._episodes[-1]
+        idx = (self._write - length + np.arange(length)) % self.capacity
+        episode = {key: getattr(self, key)[idx] for key in KEYS}
+        self._open_start, self._open_len = None, 0
+        path = None
+        if self.directory is not None:
+            path = self.directory / f"ep_{self.saved_episodes:06d}_{env_step:010d}_{length:05d}.npz"
+            buffer = io.BytesIO()
+            np.savez_compressed(buffer, **episode)
+            atomic_write_bytes(path, buffer.getvalue())
+        self.saved_episodes += 1
+        return path
+
+    def discard_open_episode(self) -> None:
+        """Forget the steps of an unfinished episode (used before resuming a fresh episode)."""
+        if self._open_start is None:
+            return
+        n = self._episodes[-1]
+        self._write = (self._write - n) % self.capacity
+        self._size -= n
+        self._episodes.pop()
+        self._open_start, self._open_len = None, 0
+
+    # ------------------------------------------------------------------ loading
+
+    @staticmethod
+    def episode_files(directory: Path) -> list[Path]:
+        if not directory.is_dir():
+            return []
+        files = [p for p in directory.iterdir() if _EPISODE.match(p.name)]
+        return sorted(files, key=lambda p: int(_EPISODE.match(p.name).group(1)))
+
+    @staticmethod
+    def episode_env_step(path: Path) -> int:
+        """The env step at which a saved episode finished (from its file name)."""
+        return int(_EPISODE.match(path.name).group(2))
+
+    def load(self, directory: Path | None = None) -> int:
+        """Load the saved episodes (newest kept when over capacity); returns how many were read."""
+        directory = Path(directory or self.directory)
+        files = self.episode_files(directory)
+        count = 0
+        for path in files:
+            try:
+                with np.load(path) as data:
+                    episode = {key: data[key] for key in KEYS}
+            except (OSError, ValueError, KeyError, EOFError) as exc:
+                raise RuntimeError(f"replay episode {path} is unreadable: {exc}") from exc
+            self.add_episode(episode)
+            self._open_start, self._open_len = None, 0
+            count += 1
+        if files:
+            self.saved_episodes = int(_EPISODE.match(files[-1].name).group(1)) + 1
+        return count
+
+    # ------------------------------------------------------------------ sampling
+
+    def sample(self, batch_size: int, length: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """``batch_size`` uniformly drawn windows of ``length`` consecutive stored steps."""
+        if self._size < length:
+            raise ValueError(f"replay holds {self._size} steps, fewer than one sequence of {length}")
+        oldest = (self._write - self._size) % self.capacity
+        starts = oldest + rng.integers(0, self._size - length + 1, size=batch_size)
+        idx = (starts[:, None] + np.arange(length)[None, :]) % self.capacity
+        batch = {key: getattr(self, key)[idx] for key in KEYS}
+        batch["is_first"][:, 0] = True  # every sequence starts from the world model's initial state
+        return batch

@@ -1,0 +1,37 @@
+"""Shared test set-up: headless rendering, a clean plugin cache, and the CLI runner."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # must precede any dm_control import
+os.environ.setdefault("CSDREAM_TEST", "1")
+
+import pytest
+import torch
+
+torch.set_num_threads(2)
+
+
+@pytest.fixture(autouse=True)
+def _fresh_registry():
+    from csdream_cli import registry
+
+    registry.clear_cache()
+    yield
+    registry.clear_cache()
+
+
+@pytest.fixture
+def cli():
+    """Invoke the Typer app in-process: ``cli("presets", "list")`` returns the result."""
+    from typer.testing import CliRunner
+
+    from csdream_cli.cli.app import app
+
+    runner = CliRunner()
+
+    def invoke(*args: str):
+        return runner.invoke(app, list(args), catch_exceptions=False)
+
+    return invoke
