@@ -45,8 +45,8 @@ def test_unknown_name_suggests_the_closest_registered_one():
 
 
 def test_a_missing_official_plugin_names_the_package_to_install():
-    with pytest.raises(PluginError, match=r"csdream-atari"):
-        registry.get("simulator", "atari")
+    with pytest.raises(PluginError, match=r"'carla' is provided by a CARLA simulator plugin"):
+        registry.get("simulator", "carla")
 
 
 def _write_dist(root: Path, dist: str, version: str, group: str, name: str, value: str) -> None:

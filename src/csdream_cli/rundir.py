@@ -24,6 +24,7 @@ import platform
 import re
 import sys
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -54,6 +55,18 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+def _slow_write_seconds(path: Path) -> float:
+    """``CSDREAM_FAULT_SLOW_WRITE=<suffix>:<seconds>`` slows writes of matching files (tests only)."""
+    spec = os.environ.get("CSDREAM_FAULT_SLOW_WRITE", "")
+    suffix, _, seconds = spec.partition(":")
+    if suffix and path.name.endswith(suffix):
+        try:
+            return float(seconds)
+        except ValueError:
+            return 0.0
+    return 0.0
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` so that ``path`` is never seen half-written."""
     path = Path(path)
@@ -61,7 +74,14 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            slow = _slow_write_seconds(path)
+            if slow:  # fault-injection hook for the crash tests: a write that takes a while
+                f.write(data[: len(data) // 2])
+                f.flush()
+                time.sleep(slow)
+                f.write(data[len(data) // 2 :])
+            else:
+                f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)

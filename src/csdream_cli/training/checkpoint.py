@@ -15,10 +15,16 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..errors import RunDirError
+from ..errors import CsdreamError, RunDirError
 from ..rundir import RunDir, atomic_torch_save, clean_temporaries
 
 FORMAT = 1
+
+
+class CheckpointWriteError(CsdreamError):
+    """Writing a checkpoint failed (e.g. the disk is full); the previous one is untouched."""
+
+    exit_code = 4
 
 
 def rng_state(explore: np.random.Generator, sampler: np.random.Generator) -> dict[str, Any]:
@@ -48,7 +54,12 @@ def restore_rng(state: dict[str, Any], explore: np.random.Generator, sampler: np
 def save_checkpoint(run: RunDir, step: int, payload: dict[str, Any], keep: int) -> Path:
     """Write ``checkpoints/ckpt_<step>.pt`` atomically and prune old ones."""
     path = run.checkpoint_path(step)
-    atomic_torch_save({"format": FORMAT, **payload}, path)
+    previous = run.latest_checkpoint()
+    try:
+        atomic_torch_save({"format": FORMAT, **payload}, path)
+    except OSError as exc:
+        kept = f"the previous checkpoint {previous.name} is intact" if previous else "no earlier checkpoint exists"
+        raise CheckpointWriteError(f"could not write checkpoint {path}: {exc.strerror or exc}; {kept}") from None
     run.prune_checkpoints(keep)
     return path
 
