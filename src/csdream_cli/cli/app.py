@@ -11,6 +11,7 @@ from .. import __version__
 from .common import err_console
 from .plugins import plugins_app
 from .presets import presets_app
+from .ablate import ablate
 from .bench import bench
 from .evaluate import evaluate
 from .probe import probe
@@ -49,6 +50,7 @@ app.command("train")(train)
 app.command("eval")(evaluate)
 app.command("probe")(probe)
 app.command("visualize")(visualize)
+app.command("ablate")(ablate)
 app.command("bench")(bench)
 
 

@@ -171,10 +171,11 @@ class Trainer:
 
     def train(self, total_env_steps: int | None = None, show_progress: bool = True) -> dict[str, Any]:
         """Run until ``total_env_steps`` (default ``train.steps``); returns a summary."""
-        tc, c = self.train_cfg, self.counters
+        tc = self.train_cfg
         total = int(total_env_steps or tc.steps)
         logger = MetricsLogger(self.run.metrics_path, self.run.tensorboard)
         self.resume(logged_step=max(logger.last_step, 0))
+        c = self.counters  # bound after resume(), which replaces the counters
         previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         dim = action_dim(self.action_space)
         next_log = (c.env_steps // tc.log_every + 1) * tc.log_every

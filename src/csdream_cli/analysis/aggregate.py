@@ -1,0 +1,404 @@
+"""Aggregate a sweep's runs into the numbers and curves of paper Fig. 3/6/7 (and Table 2 style).
+
+Choices (also written into ``summary.json`` under ``method``):
+
+* **Final return** of a run: its last logged ``eval/return_mean`` (the mean over the evaluation
+  episodes of the last evaluation). A run that logged no evaluation falls back to the mean of its
+  last ``last_k`` training-episode returns (``episode/return``, one per ``episode/count``).
+* **Across seeds** (per variant and λ): the mean, the sample standard deviation (``ddof=1``) and a
+  two-sided 95% **Student-t** confidence interval ``mean ± t(0.975, n-1)·std/√n``; ``t`` comes from
+  scipy when installed, else from a table (df 1-30, 40, 60, 120, ∞; between rows the smaller df,
+  i.e. the wider interval). With one seed, std and CI are undefined (``null``).
+* **MI upper bound** of a run: the mean of its last ``last_k`` logged ``wm/mi_upper_bound`` values
+  (only CsRSSM with λ > 0 logs it), then aggregated across seeds as above.
+* **Learning curves**: each run's return curve (``eval/return_mean``, else ``episode/return``) is
+  linearly interpolated (``np.interp``) onto one common grid of env steps spanning all runs; a run
+  contributes only inside its own logged range (no extrapolation); at each grid step the mean and
+  the t-interval are taken over the runs that cover it.
+
+Metrics rows repeat the latest value of every metric (``metrics.jsonl`` carries values forward),
+so consecutive identical values are read as one logged value.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import RunDirError
+from ..rundir import RunDir, atomic_write_bytes, atomic_write_json, atomic_write_text
+from ..training.logger import read_metrics
+from .sweep import VARIANT_LABELS, VARIANTS, lambda_tag, read_manifest
+
+LAST_K = 10
+CONFIDENCE = 0.95
+GRID_POINTS = 101
+EVAL_RETURN, EVAL_STD = "eval/return_mean", "eval/return_std"
+EPISODE_RETURN, EPISODE_COUNT = "episode/return", "episode/count"
+MI_BOUND = "wm/mi_upper_bound"
+_RUN_NAME = re.compile(r"^(?P<variant>[a-z_]+?)(?:-lambda(?P<lam>.+?))?-seed(?P<seed>\d+)$")
+
+#: Two-sided 95% Student-t critical values t(0.975, df).
+_T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228,
+        11: 2.201, 12: 2.179, 13: 2.160, 14: 2.145, 15: 2.131, 16: 2.120, 17: 2.110, 18: 2.101, 19: 2.093, 20: 2.086,
+        21: 2.080, 22: 2.074, 23: 2.069, 24: 2.064, 25: 2.060, 26: 2.056, 27: 2.052, 28: 2.048, 29: 2.045, 30: 2.042,
+        40: 2.021, 60: 2.000, 120: 1.980}
+
+
+# --------------------------------------------------------------------------- statistics
+
+
+def t_critical(df: int, confidence: float = CONFIDENCE, *, use_scipy: bool = True) -> float:
+    """The two-sided Student-t critical value for ``df`` degrees of freedom."""
+    if df < 1:
+        raise ValueError("a t interval needs df >= 1")
+    if use_scipy:
+        try:
+            from scipy import stats
+        except ImportError:
+            pass
+        else:
+            return float(stats.t.ppf(0.5 + confidence / 2, df))
+    if not math.isclose(confidence, 0.95):
+        raise ValueError("without scipy only 95% intervals are available")
+    rows = [d for d in _T95 if d <= df]
+    return _T95[max(rows)] if df <= 120 else 1.960
+
+
+@dataclass(frozen=True)
+class Stats:
+    """Mean, sample std and t confidence interval of ``n`` values (std/CI are NaN when n < 2)."""
+
+    n: int
+    mean: float
+    std: float
+    ci_low: float
+    ci_high: float
+
+    def as_dict(self, prefix: str) -> dict[str, Any]:
+        return {f"{prefix}_n": self.n, f"{prefix}_mean": _num(self.mean), f"{prefix}_std": _num(self.std),
+                f"{prefix}_ci_low": _num(self.ci_low), f"{prefix}_ci_high": _num(self.ci_high)}
+
+
+def describe(values: Sequence[float], confidence: float = CONFIDENCE) -> Stats:
+    """Statistics across seeds of the finite ``values``."""
+    arr = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    n = int(arr.size)
+    if n == 0:
+        return Stats(0, math.nan, math.nan, math.nan, math.nan)
+    mean = float(arr.mean())
+    if n == 1:
+        return Stats(1, mean, math.nan, math.nan, math.nan)
+    std = float(arr.std(ddof=1))
+    half = t_critical(n - 1, confidence) * std / math.sqrt(n)
+    return Stats(n, mean, std, mean - half, mean + half)
+
+
+def _num(value: float | None) -> float | None:
+    return None if value is None or not math.isfinite(value) else float(value)
+
+
+# --------------------------------------------------------------------------- reading one run
+
+
+def metric_series(rows: Sequence[dict[str, Any]], key: str, same: Sequence[str] = ()) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, values) of ``key``: finite numbers only, by step, one entry per logged value (a row
+    whose ``(key, *same)`` equals the previous row's is a carried-forward repeat and is dropped)."""
+    steps: list[int] = []
+    values: list[float] = []
+    previous: tuple[Any, ...] | None = None
+    for row in sorted((r for r in rows if isinstance(r.get("step"), int)), key=lambda r: r["step"]):
+        value = row.get(key)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            continue
+        identity = tuple(row.get(k) for k in (key, *same))
+        if identity == previous:
+            continue
+        previous = identity
+        steps.append(row["step"])
+        values.append(float(value))
+    return np.asarray(steps, dtype=float), np.asarray(values, dtype=float)
+
+
+def return_series(rows: Sequence[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, str | None]:
+    """A run's return curve: evaluation returns if it logged any, else training-episode returns."""
+    steps, values = metric_series(rows, EVAL_RETURN, (EVAL_STD,))
+    if values.size:
+        return steps, values, EVAL_RETURN
+    # a new episode shows as a new episode/count (or, without counts, a new return value)
+    steps, values = metric_series(rows, EPISODE_RETURN, (EPISODE_COUNT,))
+    return steps, values, (EPISODE_RETURN if values.size else None)
+
+
+def final_return(rows: Sequence[dict[str, Any]], last_k: int = LAST_K) -> tuple[float | None, str | None]:
+    """The last evaluation return, else the mean of the last ``last_k`` episode returns; and its source."""
+    _, values, source = return_series(rows)
+    if source is None:
+        return None, None
+    if source == EVAL_RETURN:
+        return float(values[-1]), source
+    return float(values[-last_k:].mean()), f"mean of last {min(last_k, values.size)} {EPISODE_RETURN}"
+
+
+def final_mi_bound(rows: Sequence[dict[str, Any]], last_k: int = LAST_K) -> float | None:
+    """The mean of the last ``last_k`` logged MI upper bounds, or ``None`` if none was logged."""
+    _, values = metric_series(rows, MI_BOUND)
+    return float(values[-last_k:].mean()) if values.size else None
+
+
+# --------------------------------------------------------------------------- curves
+
+
+def step_grid(curves: Sequence[tuple[np.ndarray, np.ndarray]], points: int = GRID_POINTS) -> np.ndarray:
+    """``points`` evenly spaced integer env steps from the first to the last step of any curve."""
+    spans = [(c[0][0], c[0][-1]) for c in curves if c[0].size]
+    if not spans:
+        return np.zeros(0)
+    lo, hi = min(s[0] for s in spans), max(s[1] for s in spans)
+    return np.unique(np.round(np.linspace(lo, hi, max(2, points))))
+
+
+def on_grid(steps: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """``np.interp`` of one curve onto ``grid``; NaN outside the curve's own step range."""
+    if steps.size == 0:
+        return np.full(grid.shape, np.nan)
+    out = np.interp(grid, steps, values)
+    out[(grid < steps[0]) | (grid > steps[-1])] = np.nan
+    return out
+
+
+def band(curves: Sequence[np.ndarray], confidence: float = CONFIDENCE) -> dict[str, np.ndarray]:
+    """Per grid step: how many runs cover it, their mean, std and t confidence interval."""
+    matrix = np.vstack(curves)
+    columns = [describe(matrix[:, j].tolist(), confidence) for j in range(matrix.shape[1])]
+    return {key: np.asarray([getattr(s, key) for s in columns], dtype=float)
+            for key in ("n", "mean", "std", "ci_low", "ci_high")}
+
+
+# --------------------------------------------------------------------------- the sweep's runs
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """What the report reads from one run folder."""
+
+    name: str
+    variant: str
+    lambda_mi: float | None
+    seed: int
+    dir: Path
+    status: str | None
+    last_step: int
+    final_return: float | None
+    return_source: str | None
+    mi_upper_bound: float | None
+    curve: tuple[np.ndarray, np.ndarray]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "variant": self.variant, "lambda_mi": self.lambda_mi, "seed": self.seed,
+                "dir": str(self.dir), "status": self.status, "last_step": self.last_step,
+                "final_return": _num(self.final_return), "return_source": self.return_source,
+                "mi_upper_bound": _num(self.mi_upper_bound)}
+
+
+def sweep_runs(sweep_dir: Path) -> list[dict[str, Any]]:
+    """The runs of a sweep (name, variant, lambda_mi, seed, dir): from ``sweep.yaml``, or, without
+    one, from run folders named ``<variant>[-lambda<λ>]-seed<s>``."""
+    sweep_dir = Path(sweep_dir)
+    manifest = read_manifest(sweep_dir)
+    if manifest is not None:
+        return [{**r, "dir": sweep_dir / str(r.get("dir", r["name"]))} for r in manifest["runs"]]
+    found = []
+    for path in sorted(p for p in sweep_dir.iterdir() if p.is_dir()) if sweep_dir.is_dir() else []:
+        match = _RUN_NAME.match(path.name)
+        if not match or match["variant"] not in VARIANTS:
+            continue
+        lam = match["lam"]
+        try:
+            lambda_mi = float(lam) if lam is not None else (None if match["variant"] == "dreamer" else 0.0)
+        except ValueError:
+            continue
+        found.append({"name": path.name, "variant": match["variant"], "lambda_mi": lambda_mi,
+                      "seed": int(match["seed"]), "dir": path})
+    return found
+
+
+def read_run(entry: dict[str, Any], last_k: int = LAST_K) -> RunRecord:
+    """Read one run folder (missing files give an empty record, e.g. a queued run)."""
+    path = Path(entry["dir"])
+    rows = read_metrics(path / "metrics.jsonl")
+    info = RunDir(path).info() if RunDir.is_run(path) else {}
+    steps, values, _ = return_series(rows)
+    value, source = final_return(rows, last_k)
+    logged = max((int(r["step"]) for r in rows if isinstance(r.get("step"), int)), default=-1)
+    lam = entry.get("lambda_mi")
+    return RunRecord(
+        name=str(entry["name"]), variant=str(entry["variant"]), lambda_mi=None if lam is None else float(lam),
+        seed=int(entry["seed"]), dir=path, status=info.get("status"), last_step=logged, final_return=value,
+        return_source=source, mi_upper_bound=final_mi_bound(rows, last_k), curve=(steps, values),
+    )
+
+
+def group_label(variant: str, lambda_mi: float | None) -> str:
+    """Legend text: the paper's model names, with λ for CsDreamer."""
+    label = VARIANT_LABELS.get(variant, variant)
+    return f"{label} (λ={lambda_tag(lambda_mi)})" if variant == "csdreamer" and lambda_mi is not None else label
+
+
+def _group_order(key: tuple[str, float | None]) -> tuple[int, float]:
+    variant, lam = key
+    rank = VARIANTS.index(variant) if variant in VARIANTS else len(VARIANTS)
+    return rank, -1.0 if lam is None else lam
+
+
+def _group_row(key: tuple[str, float | None], members: list[RunRecord], confidence: float) -> dict[str, Any]:
+    returns = [r.final_return for r in members if r.final_return is not None]
+    bounds = [r.mi_upper_bound for r in members if r.mi_upper_bound is not None]
+    return {
+        "variant": key[0], "lambda_mi": key[1], "label": group_label(*key), "runs": len(members),
+        "finished": sum(r.status == "finished" for r in members),
+        "seeds": [r.seed for r in members if r.final_return is not None],
+        "last_step_min": min(r.last_step for r in members), "last_step_max": max(r.last_step for r in members),
+        **describe(returns, confidence).as_dict("return"),
+        **describe(bounds, confidence).as_dict("mi_upper_bound"),
+    }
+
+
+def _group_curve(key: tuple[str, float | None], members: list[RunRecord], grid: np.ndarray,
+                 confidence: float) -> dict[str, Any] | None:
+    on_common = [on_grid(*r.curve, grid) for r in members if r.curve[0].size]
+    if not on_common or not grid.size:
+        return None
+    stats = band(on_common, confidence)
+    keep = stats["n"] > 0
+    values = {k: [_num(v) for v in stats[k][keep]] for k in ("mean", "std", "ci_low", "ci_high")}
+    return {"variant": key[0], "lambda_mi": key[1], "label": group_label(*key),
+            "step": grid[keep].astype(int).tolist(), "n": stats["n"][keep].astype(int).tolist(), **values}
+
+
+def method_notes(last_k: int, confidence: float, grid_size: int) -> dict[str, str]:
+    """How each number of the report was computed, in words (``summary.json``'s ``method``)."""
+    return {
+        "final_return": f"last {EVAL_RETURN} of each run; without evaluations, "
+                        f"the mean of its last {last_k} {EPISODE_RETURN}",
+        "spread": "sample standard deviation across seeds (ddof=1)",
+        "confidence_interval": f"two-sided {confidence:.0%} Student-t interval: mean ± t(df=n-1)·std/sqrt(n)",
+        "mi_upper_bound": f"mean of the last {last_k} logged {MI_BOUND} values of each run, then across seeds",
+        "curves": f"np.interp of each run onto a common {grid_size}-point step grid, inside its own range; "
+                  "mean and t interval over the runs covering each step",
+    }
+
+
+def summarize(sweep_dir: Path, *, last_k: int = LAST_K, grid_points: int = GRID_POINTS,
+              confidence: float = CONFIDENCE) -> dict[str, Any]:
+    """Everything the report shows, as plain data (see the module docstring for the statistics)."""
+    sweep_dir = Path(sweep_dir)
+    entries = sweep_runs(sweep_dir)
+    if not entries:
+        raise RunDirError(f"'{sweep_dir}' is not a sweep: it has no sweep.yaml and no <variant>-seed<s> run folders")
+    runs = [read_run(e, last_k) for e in entries]
+    grid = step_grid([r.curve for r in runs], grid_points)
+    groups: dict[tuple[str, float | None], list[RunRecord]] = {}
+    for run in runs:
+        groups.setdefault((run.variant, run.lambda_mi), []).append(run)
+    keys = sorted(groups, key=_group_order)
+    curves = [_group_curve(key, groups[key], grid, confidence) for key in keys]
+    manifest = read_manifest(sweep_dir) or {}
+    return {
+        "sweep_dir": str(sweep_dir),
+        "written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "preset": manifest.get("preset"),
+        "steps": manifest.get("steps"),
+        "method": method_notes(last_k, confidence, int(grid.size)),
+        "groups": [_group_row(key, groups[key], confidence) for key in keys],
+        "runs": [r.as_dict() for r in runs],
+        "curves": [c for c in curves if c is not None],
+    }
+
+
+# --------------------------------------------------------------------------- writing the report
+
+REPORT = "report"
+SUMMARY_COLUMNS = (
+    "variant", "lambda_mi", "label", "runs", "finished", "seeds", "last_step_min", "last_step_max",
+    "return_n", "return_mean", "return_std", "return_ci_low", "return_ci_high",
+    "mi_upper_bound_n", "mi_upper_bound_mean", "mi_upper_bound_std", "mi_upper_bound_ci_low", "mi_upper_bound_ci_high",
+)
+CURVE_COLUMNS = ("variant", "lambda_mi", "label", "step", "n", "mean", "std", "ci_low", "ci_high")
+
+
+def _cell(value: Any) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return ""
+    if isinstance(value, list):
+        return " ".join(map(str, value))
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+def _csv(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(columns)
+    writer.writerows([_cell(row.get(c)) for c in columns] for row in rows)
+    return buffer.getvalue()
+
+
+def curve_rows(curves: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The curves in long format: one row per (variant, λ, grid step)."""
+    out = []
+    for curve in curves:
+        for j, step in enumerate(curve["step"]):
+            out.append({"variant": curve["variant"], "lambda_mi": curve["lambda_mi"], "label": curve["label"],
+                        "step": step, **{k: curve[k][j] for k in ("n", "mean", "std", "ci_low", "ci_high")}})
+    return out
+
+
+def report(sweep_dir: Path, *, out_dir: Path | None = None, last_k: int = LAST_K, grid_points: int = GRID_POINTS,
+           confidence: float = CONFIDENCE, plots: bool = True) -> dict[str, Any]:
+    """Aggregate a sweep (finished or not) into ``SWEEP_DIR/report/``: ``summary.csv``,
+    ``summary.json``, ``curves.csv``, ``learning_curves.png`` and ``lambda_sweep.png`` (the latter
+    only with CsDreamer runs at some λ > 0). Returns the ``summary.json`` content, whose
+    ``files`` names what was written."""
+    summary = summarize(sweep_dir, last_k=last_k, grid_points=grid_points, confidence=confidence)
+    out = Path(out_dir) if out_dir is not None else Path(sweep_dir) / REPORT
+    files = {"summary_csv": out / "summary.csv", "curves_csv": out / "curves.csv"}
+    atomic_write_text(files["summary_csv"], _csv(summary["groups"], SUMMARY_COLUMNS))
+    atomic_write_text(files["curves_csv"], _csv(curve_rows(summary["curves"]), CURVE_COLUMNS))
+    if plots:
+        from . import plots as figures
+
+        title = Path(str(summary["preset"] or Path(sweep_dir).name)).stem
+        made = {
+            "learning_curves_png": figures.learning_curves(summary["curves"], title=title),
+            "lambda_sweep_png": figures.lambda_sweep(summary["groups"], title=title),
+        }
+        for key, png in made.items():
+            target = out / f"{key.removesuffix('_png')}.png"
+            if png is None:
+                target.unlink(missing_ok=True)  # no stale figure from an earlier report
+                continue
+            atomic_write_bytes(target, png)
+            files[key] = target
+    files["summary_json"] = out / "summary.json"
+    summary["files"] = {k: str(v) for k, v in files.items()}
+    atomic_write_json(files["summary_json"], _json_safe(summary))
+    return summary
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

@@ -1,0 +1,443 @@
+"""The ablation grid of paper Sec. 5.3 / App. E.5: expansion, per-run overrides, manifest, run state.
+
+A sweep crosses variants with seeds, and the regularised variant (``csdreamer``) also with λ::
+
+    expand_grid(["csdreamer", "no_mi", "dreamer"], [0.1, 1.0], [0, 1])
+    # csdreamer-lambda0.1-seed0, csdreamer-lambda0.1-seed1, csdreamer-lambda1-seed0, ...,
+    # no_mi-seed0, no_mi-seed1, dreamer-seed0, dreamer-seed1
+
+:func:`plan_sweep` turns the grid into :class:`RunSpec` s (run folder, ``--set`` overrides, the exact
+``csdream train`` command), :func:`validate_plan` resolves every run's config before anything is
+launched, and :func:`write_sweep_files` writes ``configs/<run>.yaml`` and the ``sweep.yaml``
+manifest. :func:`run_state` says whether a run folder is new, unfinished (resume it) or finished.
+"""
+
+from __future__ import annotations
+
+import math
+import shlex
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Protocol
+
+import yaml
+
+from .. import registry
+from ..config.variants import HAS_LAMBDA, apply_variant
+from ..config import load_config, resolve_dict
+from ..config.base import PluginConfig
+from ..config.loader import parse_override
+from ..config.schema import TrainConfig
+from ..errors import ConfigError, CsdreamError, RunDirError, unknown_name
+from ..rundir import RunDir, atomic_write_text
+from ..training.logger import read_metrics
+from .launch import Job
+
+#: The four models of paper Fig. 7 / Fig. 14, in the order the paper discusses them.
+VARIANTS: tuple[str, ...] = ("csdreamer", "no_mi", "no_cd", "dreamer")
+#: Variants that carry the decoupling regulariser, hence a λ axis.
+REGULARISED: frozenset[str] = frozenset({"csdreamer"})
+#: Names the paper uses in its legends.
+VARIANT_LABELS: dict[str, str] = {
+    "csdreamer": "CsDreamer",
+    "no_mi": "CsDreamer w/o MI",
+    "no_cd": "CsDreamer w/o CD",
+    "dreamer": "Dreamer",
+}
+#: The world-model plugin each variant trains.
+VARIANT_WORLD_MODEL: dict[str, str] = {"csdreamer": "csrssm", "no_mi": "csrssm", "no_cd": "csrssm", "dreamer": "rssm"}
+#: Settings the sweep itself controls, and the option that sets each.
+SWEEP_KEYS: dict[str, str] = {
+    "seed": "--seeds",
+    "train.steps": "--steps",
+    "world_model": "--variants",
+    "world_model.name": "--variants",
+    "world_model.variant": "--variants",
+}
+MANIFEST = "sweep.yaml"
+CONFIGS = "configs"
+TRAIN_LOG = "train.log"
+DEFAULT_TRAIN_COMMAND: tuple[str, ...] = (sys.executable, "-m", "csdream_cli", "train")
+
+
+class LoadedConfig(Protocol):
+    """What :func:`validate_plan` needs of a loaded config (``csdream_cli.config.ResolvedConfig``)."""
+
+    raw: dict[str, Any]
+
+    def to_yaml(self) -> str: ...
+
+
+ConfigLoader = Callable[[str, list[str]], LoadedConfig]
+
+
+def _unique(values: Sequence[Any]) -> list[Any]:
+    return list(dict.fromkeys(values))
+
+
+# --------------------------------------------------------------------------- the grid
+
+
+def lambda_tag(value: float) -> str:
+    """λ as it appears in run names: 0.1 -> ``0.1``, 1.0 -> ``1``, 1e-05 -> ``1e-05``."""
+    return format(float(value), "g")
+
+
+def run_name(variant: str, lambda_mi: float | None, seed: int) -> str:
+    """``csdreamer-lambda0.1-seed3``; λ appears only for the regularised variant."""
+    if variant in REGULARISED:
+        return f"{variant}-lambda{lambda_tag(lambda_mi or 0.0)}-seed{seed}"
+    return f"{variant}-seed{seed}"
+
+
+@dataclass(frozen=True)
+class GridPoint:
+    """One (variant, λ, seed) of the grid. ``lambda_mi`` is 0 for ``no_mi``/``no_cd`` (no
+    regulariser, paper App. D.3) and ``None`` for ``dreamer`` (its world model has no λ)."""
+
+    variant: str
+    lambda_mi: float | None
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return run_name(self.variant, self.lambda_mi, self.seed)
+
+
+def expand_grid(variants: Sequence[str], lambdas: Sequence[float], seeds: Sequence[int]) -> list[GridPoint]:
+    """Cross variants with seeds, and ``csdreamer`` also with every λ (others get one entry per seed)."""
+    points: list[GridPoint] = []
+    for variant in variants:
+        if variant not in VARIANTS:
+            raise ConfigError(unknown_name("variant", variant, VARIANTS))
+        if variant in REGULARISED:
+            points += [GridPoint(variant, float(lam), int(s)) for lam in lambdas for s in seeds]
+        else:
+            lam = None if VARIANT_WORLD_MODEL[variant] == "rssm" else 0.0
+            points += [GridPoint(variant, lam, int(s)) for s in seeds]
+    return points
+
+
+# --------------------------------------------------------------------------- overrides
+
+
+def world_model_schema(name: str) -> type[PluginConfig]:
+    """The config schema of world-model plugin ``name`` (imports the plugin)."""
+    return registry.get("world_model", name).config
+
+
+def yaml_value(value: Any) -> str:
+    """A value as ``--set`` parses it back (YAML flow style): 1e-05 -> ``1.0e-05``."""
+    text = yaml.safe_dump(value, default_flow_style=True, sort_keys=False, width=1 << 30).strip()
+    return text[: -len("...")].strip() if text.endswith("...") else text
+
+
+def variant_overrides(variant: str, lambda_mi: float | None, base_world_model: dict[str, Any]) -> list[str]:
+    """The ``--set`` overrides that turn the preset's (``--set``-merged) world model into ``variant``.
+
+    The section is mapped by :func:`csdream_cli.config.variants.apply_variant`, so the ``dreamer``
+    baseline gets the task-relevant branch's sizes (``s_deter`` -> ``deter``...) and a sweep compares
+    models of the same size; ``no_mi``/``no_cd`` get λ = 0 (Appendix D.3 drops the MI term for
+    both). A key that only the other world model knows (``stoch`` given with ``--set``) reaches only
+    the runs of that model; keys neither plugin knows are kept, so a typo still fails validation.
+    When only the name, variant and λ change, the overrides are the readable dotted keys
+    (``world_model.variant=no_mi``); otherwise the whole section is replaced.
+    """
+    target = VARIANT_WORLD_MODEL[variant]
+    has_lambda = variant in HAS_LAMBDA
+    section = apply_variant({"world_model": dict(base_world_model)}, variant,
+                            lambda_mi if has_lambda else None)["world_model"]
+    if target == "csrssm" and not has_lambda:
+        section["lambda_mi"] = 0.0
+    target_fields = set(world_model_schema(target).model_fields)
+    other_fields: set[str] = set()
+    for other in sorted(set(VARIANT_WORLD_MODEL.values()) - {target}):
+        other_fields |= set(world_model_schema(other).model_fields)
+    section = {k: v for k, v in section.items() if k == "name" or k in target_fields or k not in other_fields}
+    changed = [k for k in ("name", "variant", "lambda_mi") if k in section and base_world_model.get(k) != section[k]]
+    untouched = all(section.get(k) == v for k, v in base_world_model.items() if k not in changed)
+    if base_world_model.get("name", "csrssm") == target and untouched and set(section) <= set(base_world_model) | set(changed):
+        return [f"world_model.{k}={yaml_value(section[k])}" for k in ("name", "variant", "lambda_mi") if k in section]
+    return [f"world_model={yaml_value(section)}"]
+
+
+def check_overrides(overrides: Sequence[str], lambdas_given: bool) -> None:
+    """Refuse ``--set`` keys that the sweep's own options control (``seed``: use ``--seeds``...)."""
+    for text in overrides:
+        key = ".".join(parse_override(text)[0])
+        if key in SWEEP_KEYS:
+            raise ConfigError(f"--set {key} conflicts with the sweep: set it with {SWEEP_KEYS[key]} instead")
+        if key == "world_model.lambda_mi" and lambdas_given:
+            raise ConfigError("--set world_model.lambda_mi conflicts with --lambda: give the λ values with --lambda")
+
+
+# --------------------------------------------------------------------------- the plan
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a sweep: where it lives and exactly how it is trained."""
+
+    point: GridPoint
+    sweep_dir: Path
+    preset: str
+    train_overrides: tuple[str, ...]  # the ``--set`` values of the train command
+    steps: int
+    train_command: tuple[str, ...]
+
+    @property
+    def name(self) -> str:
+        return self.point.name
+
+    @property
+    def dir(self) -> Path:
+        return self.sweep_dir / self.name
+
+    @property
+    def config_path(self) -> Path:
+        return self.sweep_dir / CONFIGS / f"{self.name}.yaml"
+
+    @property
+    def log_path(self) -> Path:
+        return self.dir / TRAIN_LOG
+
+    @property
+    def config_overrides(self) -> list[str]:
+        """The overrides ``csdream train`` applies, in its order: ``--set`` values, seed, steps."""
+        return [*self.train_overrides, f"seed={self.point.seed}", f"train.steps={self.steps}"]
+
+    @property
+    def command(self) -> list[str]:
+        """The exact ``csdream train`` command; running it again resumes the run."""
+        sets = [arg for o in self.train_overrides for arg in ("--set", o)]
+        return [*self.train_command, "--preset", self.preset, *sets, "--steps", str(self.steps),
+                "--seed", str(self.point.seed), "--run-dir", str(self.dir.absolute()), "--no-progress"]
+
+    def job(self) -> Job:
+        return Job(name=self.name, command=self.command, log_path=self.log_path)
+
+
+@dataclass(frozen=True)
+class SweepPlan:
+    """A whole sweep: its options and one :class:`RunSpec` per grid point."""
+
+    sweep_dir: Path
+    preset: str
+    variants: tuple[str, ...]
+    lambdas: tuple[float, ...]
+    lambda_source: str  # "--lambda" or "preset"
+    seeds: tuple[int, ...]
+    steps: int
+    overrides: tuple[str, ...]
+    runs: tuple[RunSpec, ...]
+
+    @property
+    def manifest_path(self) -> Path:
+        return self.sweep_dir / MANIFEST
+
+
+def _preset_argument(preset: str) -> str:
+    looks_like_path = preset.endswith((".yaml", ".yml")) or "/" in preset or "\\" in preset
+    return str(Path(preset).expanduser().absolute()) if looks_like_path else preset
+
+
+def _preset_lambda(preset: str, world_model: dict[str, Any]) -> float:
+    value = world_model.get("lambda_mi")
+    if value is None and world_model.get("name", "csrssm") == "csrssm":
+        field = world_model_schema("csrssm").model_fields.get("lambda_mi")
+        value = None if field is None else field.default
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        raise ConfigError(f"preset '{preset}' has no usable world_model.lambda_mi ({value!r}); give λ with --lambda")
+    return float(value)
+
+
+def plan_sweep(
+    preset: str,
+    sweep_dir: Path,
+    *,
+    variants: Sequence[str] = VARIANTS,
+    lambdas: Sequence[float] | None = None,
+    seeds: Sequence[int] = (0, 1, 2, 3),
+    steps: int | None = None,
+    overrides: Sequence[str] = (),
+    train_command: Sequence[str] = DEFAULT_TRAIN_COMMAND,
+) -> SweepPlan:
+    """Expand the grid into runs. ``lambdas=None`` uses the preset's λ, ``steps=None`` its
+    ``train.steps``. Reads the preset (no plugin needed unless the world model must be switched);
+    bad names, overrides or values raise a one-line :class:`ConfigError`."""
+    variants = _unique(list(variants))
+    if not variants or not seeds:
+        raise ConfigError("a sweep needs at least one variant and one seed")
+    check_overrides(overrides, lambdas_given=lambdas is not None)
+    if lambdas is not None and not REGULARISED & set(variants):
+        raise ConfigError("--lambda applies only to the csdreamer variant, which --variants does not include")
+    base = resolve_dict(preset, list(overrides))
+    world_model = base.get("world_model") or {}
+    if not isinstance(world_model, dict):
+        raise ConfigError(f"preset '{preset}': world_model must be a mapping, got {world_model!r}")
+    source = "--lambda"
+    if lambdas is None:
+        lambdas, source = ([_preset_lambda(preset, world_model)] if REGULARISED & set(variants) else []), "preset"
+    if not lambdas and REGULARISED & set(variants):
+        raise ConfigError("--lambda needs at least one value")
+    if steps is None:
+        train = base.get("train") or {}
+        steps = train.get("steps", TrainConfig.model_fields["steps"].default) if isinstance(train, dict) else None
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ConfigError(f"steps must be a positive integer, got {steps!r}")
+    preset_arg = _preset_argument(preset)
+    sweep_dir = Path(sweep_dir)
+    runs = tuple(
+        RunSpec(
+            point=point,
+            sweep_dir=sweep_dir,
+            preset=preset_arg,
+            train_overrides=(*overrides, *variant_overrides(point.variant, point.lambda_mi, world_model)),
+            steps=int(steps),
+            train_command=tuple(train_command),
+        )
+        for point in expand_grid(variants, list(lambdas), list(seeds))
+    )
+    return SweepPlan(sweep_dir, preset_arg, tuple(variants), tuple(float(x) for x in lambdas), source,
+                     tuple(int(s) for s in seeds), int(steps), tuple(overrides), runs)
+
+
+def validate_plan(plan: SweepPlan, loader: ConfigLoader | None = None) -> dict[str, LoadedConfig]:
+    """Resolve and validate every run's config (``load_config`` by default); the first bad one
+    raises a :class:`ConfigError` naming the run, before anything is written or launched."""
+    load = loader or load_config
+    configs: dict[str, LoadedConfig] = {}
+    for run in plan.runs:
+        try:
+            configs[run.name] = load(plan.preset, run.config_overrides)
+        except CsdreamError as exc:
+            raise ConfigError(f"run {run.name}: {exc}") from None
+    return configs
+
+
+def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def check_existing_runs(plan: SweepPlan, configs: dict[str, LoadedConfig]) -> None:
+    """Refuse to resume a run folder trained with other settings (only ``train.*``/``device`` may
+    change on resume, as ``csdream train`` enforces): fail before launching, not in a log."""
+    for run in plan.runs:
+        if not RunDir.is_run(run.dir):
+            continue
+        saved = _flatten(RunDir(run.dir).config_dict())
+        wanted = _flatten(configs[run.name].raw)
+        for key in sorted(set(saved) | set(wanted)):
+            if key.startswith(("train.", "device", "description")) or saved.get(key) == wanted.get(key):
+                continue
+            raise RunDirError(
+                f"{run.dir} was trained with {key}={saved.get(key)!r}, this sweep asks for {wanted.get(key)!r}; "
+                "use a new --out (or the sweep's original options)"
+            )
+
+
+# --------------------------------------------------------------------------- manifest
+
+
+def manifest_dict(plan: SweepPlan) -> dict[str, Any]:
+    """The ``sweep.yaml`` content: the sweep's options and every run's folder, overrides and command."""
+    return {
+        "format": 1,
+        "written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "preset": plan.preset,
+        "variants": list(plan.variants),
+        "lambdas": list(plan.lambdas),
+        "lambdas_from": plan.lambda_source,
+        "seeds": list(plan.seeds),
+        "steps": plan.steps,
+        "overrides": list(plan.overrides),
+        "runs": [
+            {
+                "name": run.name,
+                "variant": run.point.variant,
+                "lambda_mi": run.point.lambda_mi,
+                "seed": run.point.seed,
+                "dir": run.name,
+                "config": f"{CONFIGS}/{run.name}.yaml",
+                "log": f"{run.name}/{TRAIN_LOG}",
+                "overrides": run.config_overrides,
+                "command": run.command,
+                "command_line": shlex.join(run.command),
+            }
+            for run in plan.runs
+        ],
+    }
+
+
+def write_sweep_files(plan: SweepPlan, configs: dict[str, LoadedConfig]) -> None:
+    """Write ``configs/<run>.yaml`` (each run's resolved config) and then ``sweep.yaml``, atomically."""
+    for run in plan.runs:
+        atomic_write_text(run.config_path, configs[run.name].to_yaml())
+    atomic_write_text(plan.manifest_path, yaml.safe_dump(manifest_dict(plan), sort_keys=False, width=1 << 30))
+
+
+def read_manifest(sweep_dir: Path) -> dict[str, Any] | None:
+    """The ``sweep.yaml`` of a sweep folder, or ``None`` if it has none."""
+    path = Path(sweep_dir) / MANIFEST
+    if not path.is_file():
+        return None
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path} is not valid YAML: {exc}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("runs"), list):
+        raise ConfigError(f"{path} is not a csdream sweep manifest (no 'runs' list)")
+    return data
+
+
+# --------------------------------------------------------------------------- run state
+
+
+@dataclass(frozen=True)
+class RunState:
+    """Where one run folder stands.
+
+    ``status`` is ``new`` (no run yet), ``finished`` (``run.json`` says finished and its final
+    step reached the sweep's steps: skipped) or ``unfinished`` (stopped, crashed, or asked to train
+    longer: the same train command resumes it). ``last_step`` is -1 before anything was logged.
+    """
+
+    status: str
+    recorded_status: str | None
+    last_step: int
+    last_return: float | None
+
+
+def _last_number(rows: list[dict[str, Any]], key: str) -> float | None:
+    for row in reversed(rows):
+        value = row.get(key)
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+            return float(value)
+    return None
+
+
+def run_state(run_dir: Path, steps: int) -> RunState:
+    """Read ``run.json`` and ``metrics.jsonl`` of ``run_dir`` (absent files mean a new run)."""
+    run_dir = Path(run_dir)
+    rows = read_metrics(run_dir / "metrics.jsonl")
+    logged = max((int(r["step"]) for r in rows if isinstance(r.get("step"), int)), default=-1)
+    last_return = _last_number(rows, "eval/return_mean")
+    if last_return is None:
+        last_return = _last_number(rows, "episode/return")
+    if not RunDir.is_run(run_dir):
+        return RunState("new", None, logged, last_return)
+    info = RunDir(run_dir).info()
+    recorded = info.get("status") if isinstance(info.get("status"), str) else None
+    env_steps = info.get("env_steps")
+    last_step = max(logged, env_steps if isinstance(env_steps, int) else -1)
+    status = "finished" if recorded == "finished" and last_step >= steps else "unfinished"
+    return RunState(status, recorded, last_step, last_return)

@@ -1,0 +1,303 @@
+"""``csdream ablate``: the ablations of paper Sec. 5.3 / App. E.5 as one command.
+
+Expands variants x λ x seeds (λ only for ``csdreamer``), validates every run's config, writes them
+and a ``sweep.yaml`` manifest, trains each run as its own ``csdream train`` process, ``--jobs`` at a
+time, and aggregates the runs into ``SWEEP_DIR/report/``. Re-running the same command skips
+finished runs and resumes the others; ``--report SWEEP_DIR`` aggregates at any time.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import shlex
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import typer
+from rich import box
+from rich.live import Live
+from rich.table import Table
+
+from ..analysis import aggregate
+from ..analysis.launch import JobState, JobStatus, Launcher, exclusive_lock, get_launcher, launcher_names
+from ..analysis.sweep import (
+    DEFAULT_TRAIN_COMMAND, VARIANTS, RunSpec, RunState, SweepPlan, check_existing_runs, plan_sweep, run_state,
+    validate_plan, write_sweep_files,
+)
+from ..errors import ConfigError, unknown_name
+from .common import PRESET_HELP, console, handle_errors, set_option
+
+#: The ``csdream train`` command prefix each run uses (tests point it at a stand-in).
+TRAIN_COMMAND: tuple[str, ...] = DEFAULT_TRAIN_COMMAND
+LOCK = ".sweep.lock"
+
+
+# --------------------------------------------------------------------------- parsing the options
+
+
+def _entries(text: str, option: str) -> list[str]:
+    parts = [p.strip() for p in str(text).split(",")]
+    for index, part in enumerate(parts, 1):
+        if not part:
+            raise ConfigError(f"{option} '{text}': entry {index} is empty (use a comma-separated list, e.g. 0.1,1,10)")
+    return parts
+
+
+def parse_variants(text: str) -> list[str]:
+    """``"csdreamer,no_mi"`` -> ``["csdreamer", "no_mi"]``; an unknown name gets a did-you-mean."""
+    names = _entries(text, "--variants")
+    for name in names:
+        if name not in VARIANTS:
+            raise ConfigError(unknown_name("variant", name, VARIANTS))
+    return list(dict.fromkeys(names))
+
+
+def parse_lambdas(text: str) -> list[float]:
+    """``"0.1,1,10"`` -> ``[0.1, 1.0, 10.0]``; each λ must be a finite number >= 0."""
+    values = []
+    for part in _entries(text, "--lambda"):
+        try:
+            value = float(part)
+        except ValueError:
+            raise ConfigError(f"--lambda '{text}': '{part}' is not a number") from None
+        if not math.isfinite(value) or value < 0:
+            raise ConfigError(f"--lambda '{text}': {part} is out of range: λ must be a finite number >= 0")
+        values.append(value)
+    return list(dict.fromkeys(values))
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0,1,2,3"`` -> ``[0, 1, 2, 3]``; seeds are non-negative integers."""
+    values = []
+    for part in _entries(text, "--seeds"):
+        if not re.fullmatch(r"\d+", part):
+            raise ConfigError(f"--seeds '{text}': '{part}' is not a non-negative integer")
+        values.append(int(part))
+    return list(dict.fromkeys(values))
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def _lam(value: float | None) -> str:
+    return "-" if value is None else format(value, "g")
+
+
+def _state_text(state: RunState) -> str:
+    if state.status == "finished":
+        return "[green]finished (skip)[/]"
+    if state.status == "unfinished":
+        return f"resume @ {max(state.last_step, 0)}"
+    return "new"
+
+
+def shown_command(run: RunSpec) -> str:
+    """The run's command as a user would type it: ``csdream train ...`` and a run folder relative
+    to the current one where possible (the manifest keeps the exact command)."""
+    args = list(run.command)
+    if tuple(args[: len(DEFAULT_TRAIN_COMMAND)]) == DEFAULT_TRAIN_COMMAND:
+        args = ["csdream", "train", *args[len(DEFAULT_TRAIN_COMMAND):]]
+    if "--run-dir" in args:
+        at = args.index("--run-dir") + 1
+        try:
+            args[at] = str(Path(args[at]).relative_to(Path.cwd()))
+        except ValueError:
+            pass
+    return shlex.join(args)
+
+
+def grid_table(plan: SweepPlan, states: dict[str, RunState]) -> Table:
+    """The dry-run table: one row per run with its state and exact command."""
+    table = Table(title=f"{len(plan.runs)} runs in {plan.sweep_dir}")
+    for column in ("run", "variant", "λ", "seed", "state"):
+        table.add_column(column, no_wrap=True)
+    table.add_column("command", overflow="fold")
+    for run in plan.runs:
+        table.add_row(run.name, run.point.variant, _lam(run.point.lambda_mi), str(run.point.seed),
+                      _state_text(states[run.name]), shown_command(run))
+    return table
+
+
+class SweepProgress:
+    """The live table of a running sweep: state, last step and last return of every run."""
+
+    STYLES = {"queued": "dim", "running": "cyan", "done": "green", "skipped": "green", "failed": "red",
+              "stopped": "yellow"}
+
+    def __init__(self, plan: SweepPlan, states: dict[str, RunState], read_every_s: float = 2.0) -> None:
+        self.plan = plan
+        self.states = dict(states)
+        self.statuses: dict[str, JobStatus] = {}
+        self.read_every_s = read_every_s
+        self._read_at: dict[str, float] = {}
+        self._final: set[str] = set()
+
+    def update(self, statuses: Sequence[JobStatus]) -> None:
+        self.statuses = {s.job.name: s for s in statuses}
+
+    def _state(self, run: RunSpec) -> str:
+        status = self.statuses.get(run.name)
+        if status is None:
+            return "skipped" if self.states[run.name].status == "finished" else "queued"
+        return status.state.value
+
+    def _refresh(self, run: RunSpec, state: str) -> RunState:
+        """Re-read a running run every ``read_every_s``, and an ended one once more."""
+        now = time.monotonic()
+        if state == "running":
+            if now - self._read_at.get(run.name, -math.inf) >= self.read_every_s:
+                self.states[run.name] = run_state(run.dir, run.steps)
+                self._read_at[run.name] = now
+        elif state != "queued" and run.name not in self._final:
+            self.states[run.name] = run_state(run.dir, run.steps)
+            self._final.add(run.name)
+        return self.states[run.name]
+
+    def render(self) -> Table:
+        counts: dict[str, int] = {}
+        table = Table(show_edge=False, pad_edge=False)
+        for column in ("run", "state", "step", "return"):
+            table.add_column(column, no_wrap=True, justify="right" if column in ("step", "return") else "left")
+        for run in self.plan.runs:
+            state = self._state(run)
+            counts[state] = counts.get(state, 0) + 1
+            info = self._refresh(run, state)
+            step = f"{max(info.last_step, 0)}/{run.steps}"
+            ret = "" if info.last_return is None else f"{info.last_return:.1f}"
+            table.add_row(run.name, f"[{self.STYLES[state]}]{state}[/]", step, ret)
+        table.title = ", ".join(f"{n} {s}" for s, n in counts.items())
+        return table
+
+
+def summary_table(summary: dict[str, Any]) -> Table:
+    """Final mean return ± std and 95% CI per (variant, λ) across seeds, and the MI upper bound."""
+    table = Table(title=f"final return across seeds ({summary['sweep_dir']})", box=box.SIMPLE_HEAD)
+    for column in ("model", "seeds", "return mean ± std", "95% CI", "MI bound"):
+        table.add_column(column, justify="left" if column == "model" else "right", no_wrap=True)
+
+    def spread(mean: float | None, std: float | None, spec: str, std_spec: str) -> str:
+        if mean is None:
+            return "-"
+        return format(mean, spec) + ("" if std is None else f" ± {std:{std_spec}}")
+
+    unfinished = 0
+    for g in summary["groups"]:
+        ci = "-" if g["return_ci_low"] is None else f"[{g['return_ci_low']:.1f}, {g['return_ci_high']:.1f}]"
+        table.add_row(g["label"], f"{g['return_n']}/{g['runs']}", spread(g["return_mean"], g["return_std"], ".1f", ".1f"),
+                      ci, spread(g["mi_upper_bound_mean"], g["mi_upper_bound_std"], ".3g", ".2g"))
+        unfinished += g["runs"] - g["finished"]
+    if unfinished:
+        table.caption = f"{unfinished} run(s) not finished yet: their latest values are included"
+    return table
+
+
+def print_report(sweep_dir: Path) -> dict[str, Any]:
+    """Aggregate ``sweep_dir`` into its ``report/`` folder and print the table and the files."""
+    summary = aggregate.report(sweep_dir)
+    console.print(summary_table(summary))
+    for path in summary["files"].values():
+        console.print(f"  wrote {path}", highlight=False, soft_wrap=True)
+    return summary
+
+
+# --------------------------------------------------------------------------- the command
+
+
+def _log_tail(path: Path, lines: int = 3) -> str:
+    try:
+        text = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return " | ".join(line.strip() for line in text[-lines:])
+
+
+@handle_errors
+def ablate(
+    preset: str | None = typer.Option(None, "--preset", "-p", help=f"{PRESET_HELP} (not needed with --report)"),
+    variants: str = typer.Option(",".join(VARIANTS), "--variants", help="comma-separated: " + ", ".join(VARIANTS)),
+    lambdas: str | None = typer.Option(
+        None, "--lambda", "--lambdas",
+        help="comma-separated λ values for csdreamer, e.g. 0.1,1,10 (default: the preset's λ)",
+    ),
+    seeds: str = typer.Option("0,1,2,3", "--seeds", help="comma-separated non-negative seeds (the paper: four)"),
+    steps: int | None = typer.Option(
+        None, "--steps", min=1, help="environment steps per run (default: the preset's train.steps)"
+    ),
+    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="runs trained at the same time"),
+    out: Path | None = typer.Option(None, "--out", "-o", help="sweep folder (default: runs/ablate-<preset>)"),
+    overrides: list[str] = set_option(),
+    launcher: str = typer.Option("local", "--launcher", help="where runs are trained: " + " | ".join(launcher_names())),
+    dry_run: bool = typer.Option(False, "--dry-run", help="print the grid and the commands; write and launch nothing"),
+    report_dir: Path | None = typer.Option(
+        None, "--report", metavar="SWEEP_DIR", help="only aggregate SWEEP_DIR into SWEEP_DIR/report (even mid-sweep)"
+    ),
+) -> None:
+    """Train CsDreamer, w/o MI, w/o CD and Dreamer over seeds and a λ sweep, then report (paper Sec. 5.3)."""
+    if report_dir is not None:
+        print_report(report_dir)
+        return
+    if preset is None:
+        raise ConfigError("--preset is required (or --report SWEEP_DIR to aggregate an existing sweep)")
+    sweep_dir = out if out is not None else Path("runs") / f"ablate-{Path(preset).stem}"
+    plan = plan_sweep(
+        preset, sweep_dir, variants=parse_variants(variants),
+        lambdas=None if lambdas is None else parse_lambdas(lambdas), seeds=parse_seeds(seeds), steps=steps,
+        overrides=list(overrides), train_command=TRAIN_COMMAND,
+    )
+    configs = validate_plan(plan)
+    if dry_run:
+        check_existing_runs(plan, configs)
+        console.print(grid_table(plan, {run.name: run_state(run.dir, plan.steps) for run in plan.runs}))
+        console.print("dry run: nothing was written or launched", highlight=False)
+        return
+    pool = get_launcher(launcher, jobs)
+    with exclusive_lock(plan.sweep_dir / LOCK, f"the sweep in {plan.sweep_dir}"):
+        check_existing_runs(plan, configs)
+        write_sweep_files(plan, configs)
+        failures = launch_sweep(plan, pool, jobs)
+    print_report(plan.sweep_dir)
+    for name, why, log in failures:
+        console.print(f"[red]failed[/] {name} ({why}); log: {log}  {_log_tail(log)}", highlight=False, soft_wrap=True)
+    if failures:
+        raise typer.Exit(1)
+
+
+def launch_sweep(plan: SweepPlan, pool: Launcher, jobs: int) -> list[tuple[str, str, Path]]:
+    """Launch every run that is not finished, with a live table; returns (run, why, log) of each
+    run that failed or ended without finishing. Ctrl-C stops the runs (resumable) and re-raises."""
+    states = {run.name: run_state(run.dir, plan.steps) for run in plan.runs}
+    pending = [run for run in plan.runs if states[run.name].status != "finished"]
+    console.print(
+        f"sweep [bold]{plan.sweep_dir}[/]: {len(plan.runs)} runs, {len(plan.runs) - len(pending)} finished, "
+        f"{sum(states[r.name].status == 'unfinished' for r in pending)} to resume, "
+        f"{sum(states[r.name].status == 'new' for r in pending)} new; {jobs} at a time ({pool.name}); "
+        f"manifest {plan.manifest_path}", highlight=False, soft_wrap=True,
+    )
+    if not pending:
+        return []
+    progress = SweepProgress(plan, states)
+    try:
+        try:
+            with Live(get_renderable=progress.render, console=console, refresh_per_second=1, transient=False):
+                statuses = pool.run([run.job() for run in pending], on_update=progress.update)
+        finally:
+            if not console.is_terminal:
+                console.print()  # off a terminal, the live table's one render ends without a newline
+    except KeyboardInterrupt:
+        console.print("sweep stopped; re-run the same command to resume it", highlight=False)
+        raise
+    failures = []
+    by_name = {run.name: run for run in pending}
+    for status in statuses:
+        run = by_name[status.job.name]
+        if status.state is not JobState.DONE:
+            failures.append((run.name, status.error or f"exit code {status.returncode}", run.log_path))
+            continue
+        state = run_state(run.dir, run.steps)
+        if state.status != "finished":
+            why = f"exited 0 but did not finish: status {state.recorded_status!r} at step {state.last_step}"
+            failures.append((run.name, why, run.log_path))
+    return failures
