@@ -3,6 +3,7 @@
 # pytest's exit code 5 ("no tests collected") fails this script like any other failure.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/install.sh
+bash scripts/install.sh --with-plugins
 export MUJOCO_GL=${MUJOCO_GL:-egl}
-exec python3 -m pytest -q "$@"
+# csdream's suite, then each plugin package's own tests (installed above).
+exec python3 -m pytest -q tests plugins/csdream-pybullet/tests plugins/csdream-atari/tests "$@"

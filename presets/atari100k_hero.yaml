@@ -1,0 +1,6 @@
+# Atari 100K: H.E.R.O. (paper Appendix E.2), 100K agent steps = 400K frames at frameskip 4.
+# Needs the csdream-atari plugin: pip install ./plugins/csdream-atari
+extends: atari100k_base
+description: "Atari 100K H.E.R.O. (needs the csdream-atari plugin)"
+simulator:
+  game: hero
