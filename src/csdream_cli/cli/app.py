@@ -15,6 +15,7 @@ from .ablate import ablate
 from .bench import bench
 from .evaluate import evaluate
 from .probe import probe
+from .simulate import simulate
 from .train import train
 from .visualize import visualize
 
@@ -46,6 +47,7 @@ def root(
 
 app.add_typer(plugins_app, name="plugins")
 app.add_typer(presets_app, name="presets")
+app.command("simulate")(simulate)
 app.command("train")(train)
 app.command("eval")(evaluate)
 app.command("probe")(probe)
