@@ -1,0 +1,236 @@
+"""Actor, critic and imagination in the task-relevant latent space (paper Sec. 4.4, DreamerV3 v1).
+
+* :class:`Actor` -- ``pi(a_t | h^s_t, s_t)``: continuous ``N(tanh(mu), sigma)`` with
+  ``sigma = (max - min) sigmoid(x + 2) + min``, or a one-hot categorical with 1% unimix and
+  straight-through samples (v1 ``actor_dist_cont: normal`` / ``actor_dist_disc: onehot``).
+* critic ``V(h^s_t, s_t)``: :class:`~csdream_cli.world_models.heads.TwoHotHead` (zero-init output).
+* :func:`imagine` -- rollouts with the world model's ``img_step`` (prior ``p(s_t | h^s_t)``, never
+  the c-branch), from detached start states.
+* :func:`actor_objective` -- actor loss (dynamics backprop or REINFORCE, entropy bonus, weights
+  ``cumprod(gamma cont) / gamma``) and :func:`critic_loss` (``-log p(R_lambda) - slow_reg log
+  p(sg(slow.mean))``), as v1 ``ImagActorCritic.loss`` / ``VFunction.loss``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from ..world_models.base import WorldModel
+from ..world_models.blocks import MLP, output_linear
+from ..world_models.branch import State
+from ..world_models.distributions import mode_one_hot, straight_through, unimix_logits
+from ..world_models.heads import TwoHotHead
+from .config import AgentConfig
+from .returns import ReturnNormalizer, discount_weights, lambda_returns
+
+_HALF_LOG_2PI_E = 0.5 * math.log(2 * math.pi * math.e)
+
+
+class NormalActionDist:
+    """Independent normals over the action dimensions (event = last axis)."""
+
+    def __init__(self, mean: Tensor, std: Tensor) -> None:
+        self.mean, self.std = mean.float(), std.float()
+
+    def sample(self) -> Tensor:
+        return self.mean + self.std * torch.randn_like(self.mean)
+
+    def mode(self) -> Tensor:
+        return self.mean
+
+    def entropy(self) -> Tensor:
+        return (_HALF_LOG_2PI_E + torch.log(self.std)).sum(-1)
+
+    def log_prob(self, action: Tensor) -> Tensor:
+        z = (action.float() - self.mean) / self.std
+        return (-0.5 * z.square() - torch.log(self.std) - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+    @staticmethod
+    def stack(dists: list[NormalActionDist]) -> NormalActionDist:
+        return NormalActionDist(torch.stack([d.mean for d in dists]), torch.stack([d.std for d in dists]))
+
+
+class OneHotActionDist:
+    """Categorical over one-hot actions with unimixed log-probs; straight-through samples."""
+
+    def __init__(self, logits: Tensor) -> None:
+        self.logits = logits.float()
+
+    def sample(self) -> Tensor:
+        return straight_through(self.logits.exp())  # the logits are normalised log-probs
+
+    def mode(self) -> Tensor:
+        return mode_one_hot(self.logits)
+
+    def entropy(self) -> Tensor:
+        log_p = torch.log_softmax(self.logits, -1)
+        return -(log_p.exp() * log_p).sum(-1)
+
+    def log_prob(self, action: Tensor) -> Tensor:
+        return (torch.log_softmax(self.logits, -1) * action.float()).sum(-1)
+
+    @staticmethod
+    def stack(dists: list[OneHotActionDist]) -> OneHotActionDist:
+        return OneHotActionDist(torch.stack([d.logits for d in dists]))
+
+
+ActionDist = NormalActionDist | OneHotActionDist
+
+
+class Actor(nn.Module):
+    """``pi(a | h^s, s)``: MLP trunk + v1 ``Dist`` output layers (uniform init, outscale 1)."""
+
+    def __init__(self, feature_size: int, action_size: int, discrete: bool, cfg: AgentConfig) -> None:
+        super().__init__()
+        self.discrete = discrete
+        self.min_std, self.max_std, self.unimix = cfg.actor_min_std, cfg.actor_max_std, cfg.actor_unimix
+        self.trunk = MLP(feature_size, cfg.mlp_units, cfg.mlp_layers)
+        self.out = output_linear(self.trunk.out_features, action_size, 1.0)
+        self.std_out = None if discrete else output_linear(self.trunk.out_features, action_size, 1.0)
+
+    def forward(self, features: Tensor) -> ActionDist:
+        x = self.trunk(features)
+        if self.std_out is None:
+            return OneHotActionDist(unimix_logits(self.out(x), self.unimix))
+        mean = torch.tanh(self.out(x).float())
+        std = (self.max_std - self.min_std) * torch.sigmoid(self.std_out(x).float() + 2.0) + self.min_std
+        return NormalActionDist(mean, std)
+
+
+def make_critic(feature_size: int, cfg: AgentConfig) -> TwoHotHead:
+    """``V(h^s, s)``: two-hot over ``critic_bins`` bins, zero-initialised output (v1 outscale 0)."""
+    return TwoHotHead(feature_size, cfg.mlp_units, cfg.mlp_layers, cfg.critic_bins, 0.0)
+
+
+@dataclass
+class Imagination:
+    """An imagined trajectory, time-major.
+
+    Attributes:
+        features: ``[H + 1, N, F]`` policy features of the start and the imagined states.
+        actions: ``[H, N, A]`` the actions taken in states ``0 .. H-1``.
+        policy: the actor's distributions in states ``0 .. H-1`` (batch ``[H, N]``).
+    """
+
+    features: Tensor
+    actions: Tensor
+    policy: ActionDist
+
+
+def imagine(world_model: WorldModel, actor: Actor, start: State, horizon: int) -> Imagination:
+    """Roll out ``horizon`` steps of ``img_step`` under the actor, which sees ``sg(features)``.
+
+    Gradients flow from the actions through the dynamics (for ``actor_grad='dynamics'``); call
+    under ``torch.no_grad()`` for REINFORCE. The last state's action is never used (v1 drops it
+    with ``[:-1]``), so the actor is not evaluated there.
+    """
+    state = {"deter": start["deter"], "stoch": start["stoch"]}
+    features, actions, dists = [world_model.policy_features(state)], [], []
+    for _ in range(horizon):
+        dist = actor(features[-1].detach())
+        action = dist.sample()
+        state = world_model.img_step(state, action)
+        features.append(world_model.policy_features(state))
+        actions.append(action)
+        dists.append(dist)
+    return Imagination(torch.stack(features), torch.stack(actions), type(dists[0]).stack(dists))
+
+
+@dataclass
+class ActorObjective:
+    """What :func:`actor_objective` returns (trajectory tensors are detached where noted)."""
+
+    loss: Tensor
+    #: ``[H + 1, N, F]`` trajectory features (attached to the actor's graph for dynamics backprop)
+    features: Tensor
+    #: ``[H, N]`` lambda-returns, detached: the critic's target
+    returns: Tensor
+    #: ``[H + 1, N]`` ``cumprod(gamma cont) / gamma``, no gradient
+    weight: Tensor
+    metrics: dict[str, Tensor]
+
+
+def actor_objective(
+    world_model: WorldModel,
+    actor: Actor,
+    critic: TwoHotHead,
+    normalizer: ReturnNormalizer,
+    start: State,
+    cfg: AgentConfig,
+    reinforce: bool,
+) -> ActorObjective:
+    """Imagine from ``start`` and compute the actor loss (v1 ``ImagActorCritic.loss``).
+
+    ``loss = mean((-adv - entropy * H[pi]) * sg(weight))`` over states ``0..H-1`` with
+    ``adv = (R - offset) / scale - (v - offset) / scale`` (dynamics backprop) or
+    ``log pi(sg(a)) * sg(adv)`` in place of ``adv`` (REINFORCE). The caller freezes the world
+    model and the critic so that this graph reaches the actor's parameters only. ``start`` holds
+    detached ``deter``/``stoch`` and ``is_terminal`` ``[N]`` for the first continuation flag.
+    """
+    gamma = cfg.discount
+    if reinforce:
+        with torch.no_grad():
+            traj = imagine(world_model, actor, start, cfg.horizon)
+        policy = actor(traj.features[:-1])  # one batched pass for log pi and entropy
+    else:
+        traj = imagine(world_model, actor, start, cfg.horizon)
+        policy = traj.policy
+    features = traj.features
+    with torch.set_grad_enabled(torch.is_grad_enabled() and not reinforce):
+        # heads on all H + 1 states and slice the outputs: backward through a slice of the
+        # [H + 1, N, F] features would allocate and zero a full copy of them
+        reward = world_model.reward(features).mean()[1:]
+        value = critic(features).mean()
+    with torch.no_grad():
+        first_cont = 1.0 - start["is_terminal"].float()
+        cont = torch.cat([first_cont[None], world_model.cont(features[1:]).mode()], 0)
+        weight = discount_weights(cont, gamma)
+    returns = lambda_returns(reward, value, cont, gamma, cfg.return_lambda)
+    offset, scale = normalizer(returns)
+    advantage = (returns - offset) / scale - (value[:-1] - offset) / scale
+    entropy = policy.entropy()
+    if reinforce:
+        objective = policy.log_prob(traj.actions.detach()) * advantage.detach()
+    else:
+        objective = advantage
+    loss = (-(objective + cfg.entropy * entropy) * weight[:-1]).mean()
+    metrics = {
+        "actor/loss": loss.detach(),
+        "actor/entropy": entropy.detach().mean(),
+        "critic/value": value.detach().mean(),
+        "return/mean": returns.detach().mean(),
+        "return/scale": scale,
+        "return/offset": offset,
+        "imag/reward": reward.detach().mean(),
+        "imag/cont": cont[1:].mean(),
+        "imag/advantage": advantage.detach().mean(),
+    }
+    return ActorObjective(loss, features, returns.detach(), weight, metrics)
+
+
+def critic_loss(
+    critic: TwoHotHead, slow_critic: TwoHotHead, features: Tensor, returns: Tensor, weight: Tensor, cfg: AgentConfig
+) -> Tensor:
+    """v1 ``VFunction.loss`` on states ``0..H-1``: ``mean((-log p(R_lambda) - slow_reg log
+    p(sg(slow.mean))) * sg(weight))``; the inputs are detached."""
+    features = features[:-1].detach()
+    dist = critic(features)
+    with torch.no_grad():
+        slow_target = slow_critic(features).mean()
+    nll = -dist.log_prob(returns.detach()) - cfg.slow_reg * dist.log_prob(slow_target)
+    return (nll * weight[:-1]).mean()
+
+
+@torch.no_grad()
+def update_slow_critic(slow_critic: nn.Module, critic: nn.Module, updates: int, cfg: AgentConfig) -> None:
+    """v1 ``SlowUpdater``: copy on the first call, then ``slow += fraction (critic - slow)`` every
+    ``slow_critic_update`` calls (``updates`` counts previous calls)."""
+    if updates % cfg.slow_critic_update:
+        return
+    mix = 1.0 if updates == 0 else cfg.slow_critic_fraction
+    for slow, fast in zip(slow_critic.parameters(), critic.parameters()):
+        slow.lerp_(fast, mix)

@@ -1,0 +1,274 @@
+"""The Collider-structure RSSM (CsRSSM, paper Sec. 4, Eq. 3-10, Appendix D.2-D.3): ``csrssm``.
+
+Two :class:`~csdream_cli.world_models.branch.LatentBranch` es (Eq. 3):
+
+* task-irrelevant history ``h^c_t = f(h^c_{t-1}, c_{t-1})`` -- no action input -- and prior
+  ``p(c_t | h^c_t)``;
+* task-relevant history ``h^s_t = f(h^s_{t-1}, s_{t-1}, a_{t-1})`` and prior ``p(s_t | h^s_t)``;
+* collider inference (Eq. 2): first ``q(c_t | h^c_t, h^s_t, e_t)``, then ``q(s_t | h^c_t,
+  h^s_t, c_t, e_t)`` with the c-sample concatenated to the s-posterior's input (D.2);
+* decoder ``p(o_t | h^s, s, h^c, c)`` on the concatenated features; reward and continuation on
+  ``(h^s, s)`` only;
+* loss ``L_ELBO + lambda L_MI`` (Eq. 6): Eq. 4 with each branch's KL balanced as Eq. 9-10, and the
+  conditional-MI upper bound ``L_MI = KL[q_phi(s_t | c_t, h^c, h^s, o_t) || q_xi(s_t |
+  sg(h^c, h^s, e_t))]`` (Eq. 5).
+
+Variants: ``csdreamer`` (all of the above), ``no_mi`` (no ``L_MI`` and no ``q_xi``; D.3 "w/o MI")
+and ``no_cd`` (``q(c_t | h^c_t, e_t)``, ``q(s_t | h^s_t, e_t)``, ELBO only; D.3 "w/o CD").
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import gymnasium
+import torch
+from pydantic import Field
+from torch import Tensor, nn
+
+from ..registry import Plugin
+from .base import Batch, WorldModel, WorldModelConfig
+from .blocks import output_linear
+from .branch import LatentBranch, State, clip_action, expand_state, reset_where_first, stack_states, time_major
+from .distributions import categorical_entropy, categorical_kl, kl_balance, unimix_logits
+
+#: State keys of the task-irrelevant branch (its branch keys with this prefix).
+C_PREFIX = "c_"
+
+
+class CsRSSMConfig(WorldModelConfig):
+    """CsRSSM world model (defaults: paper Table 1 for DMC, DreamerV3 size S elsewhere)."""
+
+    variant: Literal["csdreamer", "no_mi", "no_cd"] = Field(
+        "csdreamer",
+        description="csdreamer: full CsRSSM; no_mi: without L_MI (and q_xi); "
+        "no_cd: without conditional dependence (q(c|h^c,o), q(s|h^s,o), ELBO only)",
+    )
+    s_stoch: int = Field(32, ge=1, description="categorical latents of s_t (task-relevant)")
+    s_classes: int = Field(32, ge=2, description="classes per latent of s_t")
+    s_deter: int = Field(512, ge=1, description="GRU units of h^s_t")
+    s_hidden: int = Field(512, ge=1, description="dense units of the s-branch")
+    c_stoch: int = Field(32, ge=1, description="categorical latents of c_t (task-irrelevant; Atari 8, CARLA 16)")
+    c_classes: int = Field(32, ge=2, description="classes per latent of c_t (Atari 8, CARLA 16)")
+    c_deter: int = Field(512, ge=1, description="GRU units of h^c_t (Atari 128, CARLA 256)")
+    c_hidden: int = Field(512, ge=1, description="dense units of the c-branch")
+    beta_dyn_s: float = Field(0.5, ge=0.0, description="weight of L^s_dyn (Eq. 9)")
+    beta_rep_s: float = Field(0.1, ge=0.0, description="weight of L^s_rep (Eq. 9)")
+    beta_dyn_c: float = Field(0.5, ge=0.0, description="weight of L^c_dyn (Eq. 9)")
+    beta_rep_c: float = Field(0.1, ge=0.0, description="weight of L^c_rep (Eq. 9)")
+    lambda_mi: float = Field(
+        1.0, ge=0.0, description="weight lambda of L_MI (Eq. 6; Hopper Hop+GB 10, CARLA/Atari 0.2); 0 = no q_xi"
+    )
+
+
+class CsRSSMWorldModel(WorldModel):
+    """CsRSSM (see module docstring; interface in :mod:`.base`)."""
+
+    config: CsRSSMConfig
+
+    def __init__(
+        self, config: CsRSSMConfig, obs_shape: tuple[int, int, int], action_space: gymnasium.spaces.Space
+    ) -> None:
+        super().__init__(config, obs_shape, action_space)
+        cfg = config
+        self.collider = cfg.variant != "no_cd"
+        c_latent = cfg.c_stoch * cfg.c_classes
+        histories = cfg.c_deter + cfg.s_deter
+        self.c_branch = LatentBranch(
+            stoch=cfg.c_stoch,
+            classes=cfg.c_classes,
+            deter=cfg.c_deter,
+            hidden=cfg.c_hidden,
+            action_size=0,  # Eq. 3: h^c_t = f(h^c_{t-1}, c_{t-1}), the noise ignores actions
+            posterior_step_size=histories if self.collider else cfg.c_deter,
+            embed_size=self.embed_size,
+            unimix=cfg.unimix,
+        )
+        self.s_branch = LatentBranch(
+            stoch=cfg.s_stoch,
+            classes=cfg.s_classes,
+            deter=cfg.s_deter,
+            hidden=cfg.s_hidden,
+            action_size=self.action_size,
+            posterior_step_size=histories + c_latent if self.collider else cfg.s_deter,
+            embed_size=self.embed_size,
+            unimix=cfg.unimix,
+        )
+        #: lambda of Eq. 6 actually applied (0 for ``no_mi`` and ``no_cd``).
+        self.mi_weight = cfg.lambda_mi if cfg.variant == "csdreamer" else 0.0
+        #: q_xi (D.2): one linear layer on the detached c-posterior hidden features; absent at lambda 0.
+        self.variational_estimator: nn.Linear | None = (
+            output_linear(cfg.c_hidden, cfg.s_stoch * cfg.s_classes, 1.0) if self.mi_weight > 0 else None
+        )
+        self._build_heads(self.s_branch.feature_size, self.s_branch.feature_size + self.c_branch.feature_size)
+
+    @property
+    def policy_branch(self) -> LatentBranch:
+        return self.s_branch
+
+    def initial(self, batch_size: int) -> State:
+        state = self.s_branch.initial(batch_size)
+        state.update({C_PREFIX + k: v for k, v in self.c_branch.initial(batch_size).items()})
+        return state
+
+    # ------------------------------------------------------------------ inference (Eq. 3)
+
+    def _filter(
+        self,
+        prev: State,
+        prev_action: Tensor,
+        c_projection: Tensor,
+        s_projection: Tensor,
+        is_first: Tensor | None,
+        initial: State,
+    ) -> tuple[State, Tensor]:
+        """One collider-structure filtering step; returns the posterior and the c-posterior's
+        hidden features (the input of q_xi, D.2). ``prev_action`` is clipped already;
+        ``is_first=None`` means no environment starts an episode here."""
+        if is_first is not None:
+            prev, prev_action = reset_where_first(prev, initial, prev_action, is_first)
+        h_c = self.c_branch.history(prev["c_stoch"], prev["c_deter"])  # no action (Eq. 3)
+        h_s = self.s_branch.history(prev["stoch"], prev["deter"], prev_action)
+        if self.collider:
+            histories = torch.cat([h_c, h_s], -1)
+            c_logit, c, c_hidden = self.c_branch.posterior(histories, c_projection)  # q(c_t | h^c, h^s, e_t)
+            s_inputs = torch.cat([histories, c.flatten(-2)], -1)  # q(s_t | h^c, h^s, c_t, e_t)
+        else:
+            c_logit, c, c_hidden = self.c_branch.posterior(h_c, c_projection)  # q(c_t | h^c, e_t)
+            s_inputs = h_s  # q(s_t | h^s, e_t)
+        s_logit, s, _ = self.s_branch.posterior(s_inputs, s_projection)
+        post = {
+            "deter": h_s,
+            "stoch": s,
+            "logit": s_logit,
+            "c_deter": h_c,
+            "c_stoch": c,
+            "c_logit": c_logit,
+        }
+        return post, c_hidden
+
+    def observe_with_hidden(
+        self, embed: Tensor, action: Tensor, is_first: Tensor, state: State | None = None
+    ) -> tuple[State, State, Tensor]:
+        """:meth:`observe` plus the c-posterior hidden features ``[B, T, c_hidden]`` of
+        ``(h^c_t, h^s_t, e_t)`` that q_xi reads (D.2)."""
+        initial = self.initial(1)
+        batch, length = is_first.shape
+        state = expand_state(initial, batch) if state is None else {k: state[k] for k in initial}
+        c_projection = time_major(self.c_branch.obs_out.project_embed(embed))
+        s_projection = time_major(self.s_branch.obs_out.project_embed(embed))
+        actions, firsts, resets = time_major(clip_action(action)), time_major(is_first), is_first.any(0).tolist()
+        posts, hiddens = [], []
+        for t in range(length):
+            first = firsts[t] if resets[t] else None
+            state, hidden = self._filter(state, actions[t], c_projection[t], s_projection[t], first, initial)
+            posts.append(state)
+            hiddens.append(hidden)
+        post = stack_states(posts)
+        prior = {
+            "deter": post["deter"],
+            "logit": self.s_branch.prior_logits(post["deter"]),  # p(s_t | h^s_t)
+            "c_deter": post["c_deter"],
+            "c_logit": self.c_branch.prior_logits(post["c_deter"]),  # p(c_t | h^c_t)
+        }
+        return post, prior, torch.stack(hiddens, 1)
+
+    def observe(
+        self, embed: Tensor, action: Tensor, is_first: Tensor, state: State | None = None
+    ) -> tuple[State, State]:
+        post, prior, _ = self.observe_with_hidden(embed, action, is_first, state)
+        return post, prior
+
+    def obs_step(self, state: State, prev_action: Tensor, embed: Tensor, is_first: Tensor) -> State:
+        initial = self.initial(1)
+        state = {k: state[k] for k in initial}
+        post, _ = self._filter(
+            state,
+            clip_action(prev_action),
+            self.c_branch.obs_out.project_embed(embed),
+            self.s_branch.obs_out.project_embed(embed),
+            is_first,
+            initial,
+        )
+        return post
+
+    # ------------------------------------------------------------------ features
+
+    def task_irrelevant_features(self, state: State) -> Tensor:
+        """``[h^c, flatten(c)]``."""
+        return torch.cat([state["c_deter"], state["c_stoch"].flatten(-2).to(state["c_deter"].dtype)], -1)
+
+    def decoder_features(self, state: State, zero_s: bool = False, zero_c: bool = False) -> Tensor:
+        """``[h^s, s, h^c, c]`` for ``p(o_t | h^s, s, h^c, c)`` (Eq. 3); ``zero_s``/``zero_c``
+        zero one part (paper Sec. 5.4, ``p(o | 0, 0, h^c, c)`` and ``p(o | h^s, s, 0, 0)``)."""
+        s_features = self.policy_features(state)
+        c_features = self.task_irrelevant_features(state)
+        if zero_s:
+            s_features = torch.zeros_like(s_features)
+        if zero_c:
+            c_features = torch.zeros_like(c_features)
+        return torch.cat([s_features, c_features], -1)
+
+    # ------------------------------------------------------------------ losses
+
+    def variational_logits(self, c_hidden: Tensor) -> Tensor:
+        """q_xi(s_t | sg(h^c_t, h^s_t, e_t)) logits (Eq. 5, D.2): the c-posterior network's hidden
+        features of ``(h^c, h^s, e_t)``, detached, through one linear layer of q_xi, unimixed."""
+        assert self.variational_estimator is not None, "q_xi exists only for csdreamer with lambda_mi > 0"
+        logit = self.variational_estimator(c_hidden.detach())
+        return unimix_logits(
+            logit.reshape(*c_hidden.shape[:-1], self.config.s_stoch, self.config.s_classes), self.config.unimix
+        )
+
+    def mi_upper_bound(self, s_logit: Tensor, c_hidden: Tensor) -> Tensor:
+        """L_MI per time step, ``KL[q_phi(s_t | c_t, h^c, h^s, o_t) || q_xi(s_t | sg(h^c, h^s, e_t))]``
+        summed over the latents (Eq. 5).
+
+        How xi is trained (Algorithm 1: "update phi and xi" with Eq. 6): both sides of the KL get
+        gradients from ``lambda * L_MI``, so the one loss trains q_xi toward q_phi (xi learns the
+        c-free approximation of the s-posterior, the variational distribution of Eq. 8) and
+        pushes q_phi toward q_xi (the decoupling regularisation). q_xi's inputs are detached
+        (D.2), so through q_xi the loss reaches xi only -- never the encoder, the GRUs or the
+        c-posterior; it reaches phi only through q_phi(s | ...). xi is optimised by the world
+        model's optimiser.
+        """
+        return categorical_kl(s_logit, self.variational_logits(c_hidden))
+
+    def latent_losses(
+        self, embed: Tensor, batch: Batch
+    ) -> tuple[State, dict[str, tuple[float, Tensor]], dict[str, Tensor]]:
+        """Both branches' KL terms of Eq. 4 balanced as Eq. 9-10, plus ``lambda L_MI`` (Eq. 5-6)."""
+        cfg = self.config
+        post, prior, c_hidden = self.observe_with_hidden(embed, batch["action"], batch["is_first"])
+        dyn_s, rep_s = kl_balance(post["logit"], prior["logit"], cfg.kl_free)
+        dyn_c, rep_c = kl_balance(post["c_logit"], prior["c_logit"], cfg.kl_free)
+        terms = {
+            "wm/kl_dyn_s": (cfg.beta_dyn_s, dyn_s),
+            "wm/kl_rep_s": (cfg.beta_rep_s, rep_s),
+            "wm/kl_dyn_c": (cfg.beta_dyn_c, dyn_c),
+            "wm/kl_rep_c": (cfg.beta_rep_c, rep_c),
+        }
+        if self.variational_estimator is not None:
+            terms["wm/mi_upper_bound"] = (self.mi_weight, self.mi_upper_bound(post["logit"], c_hidden))
+        with torch.no_grad():
+            metrics = {
+                "wm/prior_entropy": categorical_entropy(prior["logit"]).mean(),
+                "wm/c_post_entropy": categorical_entropy(post["c_logit"]).mean(),
+                "wm/c_prior_entropy": categorical_entropy(prior["c_logit"]).mean(),
+            }
+        return post, terms, metrics
+
+
+def factory(
+    params: CsRSSMConfig, *, obs_shape: tuple[int, int, int], action_space: gymnasium.spaces.Space
+) -> CsRSSMWorldModel:
+    """Build the CsRSSM world model for ``obs_shape`` images and ``action_space``."""
+    return CsRSSMWorldModel(params, obs_shape, action_space)
+
+
+PLUGIN = Plugin(
+    name="csrssm",
+    config=CsRSSMConfig,
+    factory=factory,
+    description="Collider-structure RSSM (CsDreamer): task-relevant s and task-irrelevant c latents",
+)

@@ -1,0 +1,243 @@
+"""The agent end to end on tiny models: updates, gradient isolation, numerical faults, checkpoints."""
+
+from __future__ import annotations
+
+import io
+import math
+
+import gymnasium
+import pytest
+import torch
+
+from csdream_cli.agent import Agent, AgentConfig
+from csdream_cli.errors import ConfigError
+from csdream_cli.world_models import csrssm, rssm
+
+OBS = (16, 16, 3)
+B, T = 2, 8
+BOX = gymnasium.spaces.Box(-1.0, 1.0, (2,))
+TINY = {"cnn_depth": 4, "mlp_units": 16, "mlp_layers": 1}
+AGENT = AgentConfig(mlp_units=16, mlp_layers=1, horizon=5)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _single_thread():
+    """Tiny models run fastest (and steadiest on a shared CPU) with one intra-op thread."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def make_agent(kind: str = "csrssm", space: gymnasium.spaces.Space = BOX, cfg: AgentConfig = AGENT, **wm_kw) -> Agent:
+    torch.manual_seed(0)
+    if kind == "csrssm":
+        config = csrssm.CsRSSMConfig(
+            s_stoch=4,
+            s_classes=4,
+            s_deter=16,
+            s_hidden=16,
+            c_stoch=4,
+            c_classes=4,
+            c_deter=16,
+            c_hidden=16,
+            **TINY,
+            **wm_kw,
+        )
+        wm = csrssm.factory(config, obs_shape=OBS, action_space=space)
+    else:
+        wm = rssm.factory(
+            rssm.RSSMConfig(stoch=4, classes=4, deter=16, hidden=16, **TINY, **wm_kw), obs_shape=OBS, action_space=space
+        )
+    return Agent(wm, cfg, space, "cpu")
+
+
+def make_batch(action_size: int = 2, seed: int = 0, discrete: bool = False) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    is_first = torch.zeros(B, T, dtype=torch.bool)
+    is_first[:, 0] = True
+    if discrete:
+        action = torch.nn.functional.one_hot(torch.randint(0, action_size, (B, T), generator=g), action_size).float()
+    else:
+        action = torch.rand(B, T, action_size, generator=g) * 2 - 1
+    action[is_first] = 0
+    is_terminal = torch.zeros(B, T, dtype=torch.bool)
+    is_terminal[1, -1] = True
+    return {
+        "image": torch.randint(0, 256, (B, T, *OBS), dtype=torch.uint8, generator=g),
+        "action": action,
+        "reward": torch.randn(B, T, generator=g),
+        "is_first": is_first,
+        "is_terminal": is_terminal,
+    }
+
+
+def snapshot(module: torch.nn.Module) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in module.parameters()]
+
+
+def same(a: list[torch.Tensor], b: list[torch.Tensor]) -> bool:
+    return all(torch.equal(x, y) for x, y in zip(a, b))
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["csrssm", "rssm"])
+def test_train_step_runs_and_returns_finite_metrics(kind):
+    agent = make_agent(kind)
+    metrics = agent.train_step(make_batch())
+    assert metrics["skipped_update"] == 0.0 and "nonfinite" not in metrics
+    floats = {k: v for k, v in metrics.items()}
+    assert all(isinstance(v, float) and math.isfinite(v) for v in floats.values())
+    expected = {
+        "wm/loss",
+        "wm/image",
+        "wm/reward",
+        "wm/cont",
+        "wm/grad_norm",
+        "actor/loss",
+        "actor/entropy",
+        "actor/grad_norm",
+        "critic/loss",
+        "critic/grad_norm",
+        "return/scale",
+        "return/mean",
+    }
+    if kind == "csrssm":
+        expected |= {"wm/kl_dyn_s", "wm/kl_rep_s", "wm/kl_dyn_c", "wm/kl_rep_c", "wm/mi_upper_bound"}
+    else:
+        expected |= {"wm/kl_dyn", "wm/kl_rep"}
+    assert expected <= set(metrics)
+    assert agent.counters["wm_updates"] == 1 and agent.counters["behavior_updates"] == 1
+
+
+def test_behavior_gradients_never_reach_the_world_model():
+    """Actor and critic gradients reach no world-model parameter -- in particular no c-branch one."""
+    agent = make_agent()
+    wm = agent.world_model
+    _, start = agent.train_world_model(make_batch())
+    assert start["deter"].shape == (B * T, 16) and start["is_terminal"].shape == (B * T,)
+    before = snapshot(wm)
+    actor_before, critic_before = snapshot(agent.actor), snapshot(agent.critic)
+    agent.train_behavior(start)
+    assert all(p.grad is None for p in wm.parameters())
+    assert same(before, snapshot(wm))
+    assert not same(actor_before, snapshot(agent.actor)) and not same(critic_before, snapshot(agent.critic))
+    assert all(p.requires_grad for p in wm.parameters())  # unfrozen again for the next update
+    assert all(p.requires_grad for p in agent.critic.parameters())
+
+
+def test_world_model_loss_decreases_on_a_fixed_batch():
+    agent = make_agent(cfg=AgentConfig(mlp_units=16, mlp_layers=1), lr=3e-3)
+    batch = make_batch()
+    ramp = torch.linspace(0, 255, OBS[0]).to(torch.uint8)
+    batch["image"] = ramp.view(1, 1, -1, 1, 1).expand(B, T, *OBS).contiguous()  # a simple, learnable scene
+    losses = [agent.train_world_model(batch)[0]["wm/loss"] for _ in range(100)]
+    assert sum(losses[-10:]) / 10 < 0.5 * sum(losses[:10]) / 10
+
+
+def test_nonfinite_loss_skips_the_update_and_names_the_loss():
+    agent = make_agent()
+    agent.train_step(make_batch(seed=1))  # give Adam some state
+    wm_params, wm_opt = snapshot(agent.world_model), agent.wm_optimizer.state_dict()
+    wm_opt = {k: [t.clone() for t in v.values() if torch.is_tensor(t)] for k, v in wm_opt["state"].items()}
+    batch = make_batch()
+    batch["reward"][0, 3] = math.nan
+    metrics = agent.train_step(batch)
+    assert metrics["nonfinite"] == "wm/reward" and metrics["skipped_update"] == 1.0
+    assert same(wm_params, snapshot(agent.world_model))
+    after = agent.wm_optimizer.state_dict()["state"]
+    assert all(same(wm_opt[k], [t for t in v.values() if torch.is_tensor(t)]) for k, v in after.items())
+    assert agent.counters["skipped_updates"] == 1
+    # a healthy batch afterwards trains normally again
+    assert agent.train_step(make_batch(seed=2))["skipped_update"] == 0.0
+
+
+def test_nonfinite_actor_skips_the_behaviour_steps():
+    agent = make_agent()
+    _, start = agent.train_world_model(make_batch())
+    with torch.no_grad():
+        agent.actor.out.weight[0, 0] = math.nan
+    actor_before, critic_before = snapshot(agent.actor), snapshot(agent.critic)
+    metrics = agent.train_behavior(start)
+    assert metrics["nonfinite"] == "actor/loss" and metrics["skipped_update"] == 1.0
+    assert all(torch.equal(a, b) or (a.isnan() == b.isnan()).all() for a, b in zip(actor_before, snapshot(agent.actor)))
+    assert same(critic_before, snapshot(agent.critic))
+
+
+def test_state_dict_round_trips_through_weights_only_load():
+    agent = make_agent()
+    for seed in range(2):
+        agent.train_step(make_batch(seed=seed))
+    buffer = io.BytesIO()
+    torch.save(agent.state_dict(), buffer)
+    buffer.seek(0)
+    loaded = torch.load(buffer, weights_only=True)
+    other = make_agent()
+    torch.manual_seed(123)
+    other.train_step(make_batch(seed=7))  # make it different first
+    other.load_state_dict(loaded)
+    assert other.counters == agent.counters
+    assert torch.equal(other.normalizer.low, agent.normalizer.low) and torch.equal(
+        other.normalizer.high, agent.normalizer.high
+    )
+    obs = make_batch()["image"][:, 0]
+    first = torch.ones(B, dtype=torch.bool)
+    torch.manual_seed(4)
+    a1, _ = agent.act(obs, agent.initial_policy_state(B), first, explore=False)
+    torch.manual_seed(4)
+    a2, _ = other.act(obs, other.initial_policy_state(B), first, explore=False)
+    assert torch.equal(a1, a2)
+    torch.manual_seed(5)
+    m1 = agent.train_step(make_batch(seed=3))
+    torch.manual_seed(5)
+    m2 = other.train_step(make_batch(seed=3))
+    assert m1 == m2
+
+
+@pytest.mark.parametrize("kind", ["csrssm", "rssm"])
+def test_discrete_action_spaces_train_and_act_with_one_hot_actions(kind):
+    space = gymnasium.spaces.Discrete(3)
+    agent = make_agent(kind, space=space)
+    assert agent.reinforce
+    metrics = agent.train_step(make_batch(action_size=3, discrete=True))
+    assert metrics["skipped_update"] == 0.0 and math.isfinite(metrics["actor/loss"])
+    state = agent.initial_policy_state(4)
+    obs = torch.randint(0, 256, (4, *OBS), dtype=torch.uint8)
+    action, state = agent.act(obs, state, torch.ones(4, dtype=torch.bool), explore=True)
+    assert action.shape == (4, 3) and torch.equal(action.sum(-1), torch.ones(4))
+    assert torch.equal(state["action"], action)
+
+
+def test_act_takes_the_policy_mode_without_exploration_and_resets_on_first():
+    """explore=False acts with the policy's mode; the latent is still a posterior sample (as in
+    training), so the same RNG state gives the same action."""
+    agent = make_agent()
+    obs = torch.randint(0, 256, (3, *OBS), dtype=torch.uint8)
+    first = torch.ones(3, dtype=torch.bool)
+    state = agent.initial_policy_state(3)
+    torch.manual_seed(0)
+    a1, s1 = agent.act(obs, state, first, explore=False)
+    assert torch.equal(a1, agent.actor(agent.world_model.policy_features(s1)).mode().clamp(-1, 1))
+    assert a1.abs().max() <= 1.0
+    # after a reset the previous latent and action no longer matter
+    torch.manual_seed(0)
+    a2, _ = agent.act(obs, s1, first, explore=False)
+    assert torch.equal(a1, a2)
+    explored, _ = agent.act(obs, s1, torch.zeros(3, dtype=torch.bool), explore=True)
+    assert explored.shape == (3, 2) and explored.abs().max() <= 1.0
+
+
+def test_bf16_precision_trains_with_finite_metrics():
+    agent = make_agent(cfg=AgentConfig(mlp_units=16, mlp_layers=1, horizon=5, precision="bf16"))
+    metrics = agent.train_step(make_batch())
+    assert metrics["skipped_update"] == 0.0
+    assert all(math.isfinite(v) for v in metrics.values())
+    assert all(p.dtype == torch.float32 for p in agent.world_model.parameters())
+
+
+def test_mismatched_action_space_is_a_config_error():
+    wm = make_agent().world_model
+    with pytest.raises(ConfigError, match="action space"):
+        Agent(wm, AGENT, gymnasium.spaces.Discrete(2), "cpu")

@@ -1,0 +1,282 @@
+"""The CsRSSM's structure as the paper states it (Eq. 3-6, Appendix D.2-D.3), and the RSSM baseline."""
+
+from __future__ import annotations
+
+import gymnasium
+import pytest
+import torch
+
+from csdream_cli.errors import ConfigError
+from csdream_cli.world_models import csrssm, rssm
+from csdream_cli.world_models.base import WorldModel
+from csdream_cli.world_models.distributions import categorical_kl
+
+ACTIONS = gymnasium.spaces.Box(-1.0, 1.0, (3,))
+OBS = (16, 16, 3)
+B, T = 2, 8
+TINY_SHARED = {"cnn_depth": 4, "mlp_units": 16, "mlp_layers": 1}
+TINY_CS = {
+    "s_stoch": 4,
+    "s_classes": 4,
+    "s_deter": 16,
+    "s_hidden": 16,
+    "c_stoch": 3,
+    "c_classes": 5,
+    "c_deter": 12,
+    "c_hidden": 16,
+}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _single_thread():
+    """Tiny models run fastest (and steadiest on a shared CPU) with one intra-op thread."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def make_cs(variant: str = "csdreamer", **kw) -> csrssm.CsRSSMWorldModel:
+    torch.manual_seed(0)
+    cfg = csrssm.CsRSSMConfig(variant=variant, **TINY_SHARED, **TINY_CS, **kw)
+    return csrssm.PLUGIN.factory(cfg, obs_shape=OBS, action_space=ACTIONS)
+
+
+def make_rssm() -> rssm.RSSMWorldModel:
+    torch.manual_seed(0)
+    cfg = rssm.RSSMConfig(stoch=4, classes=4, deter=16, hidden=16, **TINY_SHARED)
+    return rssm.PLUGIN.factory(cfg, obs_shape=OBS, action_space=ACTIONS)
+
+
+def make_batch(seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    is_first = torch.zeros(B, T, dtype=torch.bool)
+    is_first[:, 0] = True
+    action = torch.rand(B, T, 3, generator=g) * 2 - 1
+    action[is_first] = 0
+    return {
+        "image": torch.randint(0, 256, (B, T, *OBS), dtype=torch.uint8, generator=g),
+        "action": action,
+        "reward": torch.randn(B, T, generator=g),
+        "is_first": is_first,
+        "is_terminal": torch.zeros(B, T, dtype=torch.bool),
+    }
+
+
+def count(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def test_rssm_size_s_matches_the_dreamerv3_parameter_counts():
+    """Same architecture as DreamerV3 S (counts identical in NM512 and sheeprl, 6-dim actions)."""
+    wm = rssm.factory(rssm.RSSMConfig(), obs_shape=(64, 64, 3), action_space=gymnasium.spaces.Box(-1, 1, (6,)))
+    assert count(wm.encoder) == 690_624
+    assert count(wm.branch) == 5_778_944
+    assert count(wm.decoder) == 6_985_667
+    assert count(wm.reward_head) == 1_181_439
+    assert count(wm.cont_head) == 1_051_137
+    assert count(wm) == 15_687_811
+
+
+def test_defaults_are_table_1():
+    cfg = csrssm.CsRSSMConfig()
+    assert (cfg.s_stoch, cfg.s_classes, cfg.s_deter, cfg.s_hidden) == (32, 32, 512, 512)
+    assert (cfg.c_stoch, cfg.c_classes, cfg.c_deter, cfg.c_hidden) == (32, 32, 512, 512)
+    assert (cfg.beta_dyn_s, cfg.beta_rep_s, cfg.beta_dyn_c, cfg.beta_rep_c) == (0.5, 0.1, 0.5, 0.1)
+    assert cfg.lambda_mi == 1.0 and cfg.variant == "csdreamer" and cfg.kl_free == 1.0
+    assert csrssm.PLUGIN.name == "csrssm" and rssm.PLUGIN.name == "rssm"
+    assert rssm.RSSMConfig().variant == "dreamer"
+
+
+def test_the_c_branch_never_receives_actions():
+    """h^c_t = f(h^c_{t-1}, c_{t-1}): the c GRU's input is the c latent only; h^s gets [s, a]."""
+    wm = make_cs()
+    assert wm.c_branch.img_in.linear.in_features == 3 * 5
+    assert wm.s_branch.img_in.linear.in_features == 4 * 4 + 3
+    # one filtering step: h^c_t and p(c_t | h^c_t) do not depend on a_{t-1}; h^s_t does
+    state = {k: v.clone() for k, v in wm.initial(B).items()}
+    state["stoch"] = torch.softmax(torch.randn(B, 4, 4), -1)
+    action = torch.randn(B, 3, requires_grad=True)
+    embed = wm.encode(make_batch()["image"][:, 1])
+    post = wm.obs_step(state, action, embed, torch.zeros(B, dtype=torch.bool))
+    c_prior = wm.c_branch.prior_logits(post["c_deter"])
+    grads = torch.autograd.grad([post["c_deter"].sum(), c_prior.sum()], [action], allow_unused=True)[0]
+    assert grads is None
+    assert torch.autograd.grad(post["deter"].sum(), [action])[0].abs().sum() > 0
+
+
+@pytest.mark.parametrize("variant", ["no_cd", "csdreamer"])
+def test_changing_actions_leaves_the_c_branch_unchanged_without_the_collider(variant):
+    """Over a whole sequence, without the collider every c state is action-independent (D.3).
+    With the collider, q(c_t | h^c, h^s, o_t) sees h^s (Eq. 3), so actions reach c only there."""
+    wm = make_cs(variant)
+    batch = make_batch()
+    other = batch["action"].flip(0) * -1
+    embed = wm.encode(batch["image"])
+    torch.manual_seed(1)
+    post_a, prior_a = wm.observe(embed, batch["action"], batch["is_first"])
+    torch.manual_seed(1)
+    post_b, prior_b = wm.observe(embed, other, batch["is_first"])
+    c_keys = ["c_deter", "c_stoch", "c_logit"]
+    same_c = all(torch.equal(post_a[k], post_b[k]) for k in c_keys) and torch.equal(
+        prior_a["c_logit"], prior_b["c_logit"]
+    )
+    assert not torch.equal(post_a["deter"], post_b["deter"])
+    assert same_c == (variant == "no_cd")
+
+
+@pytest.mark.parametrize("variant", ["csdreamer", "no_cd"])
+def test_the_s_posterior_depends_on_c_only_with_the_collider(variant):
+    """q(s_t | h^c, h^s, c_t, o_t): a different c_t sample changes the s-posterior; in no_cd
+    q(s_t | h^s, o_t) it cannot."""
+    wm = make_cs(variant)
+    state = wm.initial(B)
+    embed = wm.encode(make_batch()["image"][:, 0])
+    prev_action = torch.zeros(B, 3)
+    not_first = torch.zeros(B, dtype=torch.bool)
+    torch.manual_seed(0)
+    first = wm.obs_step(state, prev_action, embed, not_first)
+    for seed in range(1, 20):
+        torch.manual_seed(seed)
+        second = wm.obs_step(state, prev_action, embed, not_first)
+        if not torch.equal(first["c_stoch"], second["c_stoch"]):
+            break
+    assert not torch.equal(first["c_stoch"], second["c_stoch"]), "c samples should differ across seeds"
+    assert torch.equal(first["c_logit"], second["c_logit"])
+    assert torch.equal(first["logit"], second["logit"]) == (variant == "no_cd")
+
+
+def test_reward_and_continuation_see_only_the_task_relevant_state():
+    wm = make_cs()
+    batch = make_batch()
+    post, _ = wm.observe(wm.encode(batch["image"]), batch["action"], batch["is_first"])
+    perturbed = dict(post)
+    perturbed["c_deter"] = torch.randn_like(post["c_deter"])
+    perturbed["c_stoch"] = torch.roll(post["c_stoch"], 1, -1)
+    with torch.no_grad():
+        for features in (wm.policy_features(post), wm.policy_features(perturbed)):
+            assert features.shape[-1] == 16 + 4 * 4
+        r0, r1 = (wm.reward(wm.policy_features(s)).mean() for s in (post, perturbed))
+        c0, c1 = (wm.cont(wm.policy_features(s)).mean() for s in (post, perturbed))
+        d0, d1 = (wm.decode(wm.decoder_features(s)) for s in (post, perturbed))
+    assert torch.equal(r0, r1) and torch.equal(c0, c1)
+    assert not torch.equal(d0, d1)  # the decoder p(o | h^s, s, h^c, c) does see c
+
+
+def test_decoder_features_can_zero_either_branch():
+    wm = make_cs()
+    state = {k: v.clone() for k, v in wm.initial(B).items()}
+    full = wm.decoder_features(state)
+    assert full.shape == (B, (16 + 16) + (12 + 15))
+    no_s = wm.decoder_features(state, zero_s=True)
+    no_c = wm.decoder_features(state, zero_c=True)
+    assert torch.equal(no_s[:, :32], torch.zeros(B, 32)) and torch.equal(no_s[:, 32:], full[:, 32:])
+    assert torch.equal(no_c[:, 32:], torch.zeros(B, 27)) and torch.equal(no_c[:, :32], full[:, :32])
+    assert torch.equal(wm.task_irrelevant_features(state), full[:, 32:])
+    assert wm.decode(full).shape == (B, *OBS)
+
+
+def test_mi_gradient_through_q_xi_reaches_only_xi():
+    """L_MI = KL[q_phi(s | c, h, o) || q_xi(s | sg(h^c, h^s, e))] (Eq. 5, D.2)."""
+    wm = make_cs()
+    batch = make_batch()
+    post, _, hidden = wm.observe_with_hidden(wm.encode(batch["image"]), batch["action"], batch["is_first"])
+    # the q_xi side alone (q_phi held fixed)
+    categorical_kl(post["logit"].detach(), wm.variational_logits(hidden)).mean().backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in wm.variational_estimator.parameters())
+    reached = [n for n, p in wm.named_parameters() if p.grad is not None and not n.startswith("variational_estimator")]
+    assert reached == []
+    # the full bound also trains phi through q_phi(s | ...) -- including the encoder and GRUs
+    wm.zero_grad(set_to_none=True)
+    wm.mi_upper_bound(post["logit"], hidden).mean().backward()
+    assert wm.s_branch.obs_stats.weight.grad.abs().sum() > 0
+    assert wm.encoder.convs[0].weight.grad.abs().sum() > 0
+    assert wm.variational_estimator.weight.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize(("variant", "lam"), [("csdreamer", 0.0), ("no_mi", 1.0), ("no_cd", 1.0)])
+def test_variants_without_the_bound_have_no_q_xi(variant, lam):
+    wm = make_cs(variant, lambda_mi=lam)
+    assert wm.variational_estimator is None
+    assert not any("variational" in name for name, _ in wm.named_parameters())
+    _, metrics, _ = wm.loss(make_batch())
+    assert "wm/mi_upper_bound" not in metrics
+    assert count(wm) == count(make_cs(variant, lambda_mi=1.0)) - (variant == "csdreamer") * (16 * 16 + 16)
+
+
+def test_csdreamer_loss_is_elbo_plus_lambda_mi():
+    lam = 2.5
+    wm = make_cs(lambda_mi=lam)
+    loss, metrics, post = wm.loss(make_batch())
+    assert metrics["wm/mi_upper_bound"] > 0
+    expected = (
+        0.5 * metrics["wm/kl_dyn_s"]
+        + 0.1 * metrics["wm/kl_rep_s"]
+        + 0.5 * metrics["wm/kl_dyn_c"]
+        + 0.1 * metrics["wm/kl_rep_c"]
+        + lam * metrics["wm/mi_upper_bound"]
+        + metrics["wm/image"]
+        + metrics["wm/reward"]
+        + metrics["wm/cont"]
+    )
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
+    assert all(metrics[k] >= 1.0 for k in ("wm/kl_dyn_s", "wm/kl_rep_s", "wm/kl_dyn_c", "wm/kl_rep_c"))
+    assert not any(v.requires_grad for v in post.values())
+    assert post["deter"].shape == (B, T, 16) and post["c_stoch"].shape == (B, T, 3, 5)
+
+
+@pytest.mark.parametrize("make", [make_rssm, make_cs])
+def test_is_first_resets_to_the_learned_initial_state(make):
+    wm: WorldModel = make()
+    batch = make_batch()
+    batch["is_first"][:, 3] = True
+    embed = wm.encode(batch["image"])
+    post, _ = wm.observe(embed, batch["action"], batch["is_first"])
+    fresh, _ = wm.observe(embed[:, 3:], batch["action"][:, 3:], batch["is_first"][:, 3:])
+    # the first deterministic state after a reset only depends on the initial state
+    assert torch.allclose(post["deter"][:, 3], fresh["deter"][:, 0])
+    initial = wm.initial(1)
+    assert torch.allclose(initial["deter"], torch.tanh(wm.policy_branch.initial_deter)[None])
+    assert torch.equal(initial["stoch"].argmax(-1), wm.policy_branch.prior_logits(initial["deter"]).argmax(-1))
+
+
+@pytest.mark.parametrize("make", [make_rssm, make_cs])
+def test_imagination_steps_only_the_task_relevant_branch(make):
+    wm: WorldModel = make()
+    state = wm.initial(B)
+    step = wm.img_step(state, torch.zeros(B, 3))
+    assert set(step) == {"deter", "stoch", "logit"}
+    assert step["deter"].shape == (B, 16) and step["stoch"].shape == (B, 4, 4)
+    assert wm.policy_feature_size == 16 + 16
+
+
+def test_rssm_has_no_task_irrelevant_features():
+    wm = make_rssm()
+    state = wm.initial(B)
+    assert wm.task_irrelevant_features(state) is None
+    assert torch.equal(wm.decoder_features(state, zero_c=True), wm.policy_features(state))
+    loss, metrics, _ = wm.loss(make_batch())
+    assert torch.isfinite(loss) and {"wm/kl_dyn", "wm/kl_rep", "wm/image", "wm/reward", "wm/cont"} <= set(metrics)
+
+
+@pytest.mark.parametrize("shape", [(48, 48, 3), (8, 8, 3), (32, 16, 3), (64, 64)])
+def test_unsupported_image_sizes_are_config_errors(shape):
+    with pytest.raises(ConfigError, match="image size|not an image") as info:
+        rssm.factory(rssm.RSSMConfig(), obs_shape=shape, action_space=ACTIONS)
+    assert "x".join(str(s) for s in shape[:2]) in str(info.value) or str(tuple(shape)) in str(info.value)
+
+
+def test_supported_image_sizes_and_spaces():
+    for side in (16, 32, 128):
+        wm = csrssm.factory(
+            csrssm.CsRSSMConfig(**TINY_SHARED, **TINY_CS),
+            obs_shape=(side, side, 1),
+            action_space=gymnasium.spaces.Discrete(4),
+        )
+        assert wm.encode(torch.zeros(2, side, side, 1, dtype=torch.uint8)).shape == (2, 4 * 4 * 4 * side // 8)
+        assert wm.action_size == 4 and wm.discrete_actions
+    with pytest.raises(ConfigError, match="action space"):
+        rssm.factory(rssm.RSSMConfig(), obs_shape=OBS, action_space=gymnasium.spaces.MultiBinary(3))
