@@ -9,14 +9,21 @@ Layout::
       tb/                TensorBoard event files
       checkpoints/       ckpt_<env step>.pt (model, optimisers, normaliser, counters, RNG states)
       replay/            one compressed .npz per finished episode
-      eval/              evaluation results
+      eval/              evaluation results (``csdream eval``)
+      probe/, visualize/ analysis outputs (``csdream probe``, ``csdream visualize``)
+      .lock              held (flock) while ``csdream train`` runs
 
-Checkpoints and JSON files are written atomically: to a temporary file in the same folder, flushed
-and fsync'ed, then renamed over the target, so a reader sees either the old or the new file.
+Checkpoints, episodes and JSON files are written atomically: to a temporary file in the same
+folder, flushed and fsync'ed, then renamed over the target, so a reader sees either the old or the
+new file, whenever the process is killed. ``metrics.jsonl`` is appended line by line; a line torn
+by a kill is dropped when the run is reopened. Every path a command writes is resolved and checked
+to lie inside the run (:meth:`RunDir.inside`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import io
 import json
 import os
@@ -25,6 +32,7 @@ import re
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,6 +44,9 @@ from .errors import RunDirError
 CONFIG = "config.yaml"
 RUN_INFO = "run.json"
 METRICS = "metrics.jsonl"
+LOCK = ".lock"
+#: Folders a run (and the commands that analyse it) write into; all must stay inside the run.
+LAYOUT = ("checkpoints", "replay", "tb", "eval", "probe", "visualize", "replay_memmap")
 _CKPT = re.compile(r"^ckpt_(\d+)\.pt$")
 
 
@@ -55,29 +66,51 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+def _fault_specs(variable: str) -> list[tuple[str, str]]:
+    """``<suffix>[:<arg>][,<suffix>[:<arg>]...]`` from a test-only fault-injection variable."""
+    specs = []
+    for part in os.environ.get(variable, "").split(","):
+        suffix, _, arg = part.strip().partition(":")
+        if suffix:
+            specs.append((suffix, arg))
+    return specs
+
+
 def _slow_write_seconds(path: Path) -> float:
-    """``CSDREAM_FAULT_SLOW_WRITE=<suffix>:<seconds>`` slows writes of matching files (tests only)."""
-    spec = os.environ.get("CSDREAM_FAULT_SLOW_WRITE", "")
-    suffix, _, seconds = spec.partition(":")
-    if suffix and path.name.endswith(suffix):
-        try:
-            return float(seconds)
-        except ValueError:
-            return 0.0
+    """``CSDREAM_FAULT_SLOW_WRITE=<suffix>:<seconds>[,...]`` slows writes of matching files (tests only)."""
+    for suffix, seconds in _fault_specs("CSDREAM_FAULT_SLOW_WRITE"):
+        if path.name.endswith(suffix):
+            try:
+                return float(seconds)
+            except ValueError:
+                return 0.0
     return 0.0
 
 
+def _simulated_full_disk(path: Path) -> bool:
+    """``CSDREAM_FAULT_ENOSPC=<suffix>[,...]``: writes of matching files fail as on a full disk (tests only)."""
+    return any(path.name.endswith(suffix) for suffix, _ in _fault_specs("CSDREAM_FAULT_ENOSPC"))
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that ``path`` is never seen half-written."""
+    """Write ``data`` to ``path`` so that ``path`` is never seen half-written.
+
+    The bytes go to a temporary ``.<name>.<random>.tmp`` in the same folder, which is flushed,
+    fsync'ed and renamed over ``path``; on any failure (a full disk, a signal) the temporary is
+    removed and ``path`` keeps its previous content. Two test-only hooks inject faults: see
+    :func:`_slow_write_seconds` and :func:`_simulated_full_disk`.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             slow = _slow_write_seconds(path)
-            if slow:  # fault-injection hook for the crash tests: a write that takes a while
+            if slow or _simulated_full_disk(path):  # fault injection for the crash tests
                 f.write(data[: len(data) // 2])
                 f.flush()
+                if _simulated_full_disk(path):
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
                 time.sleep(slow)
                 f.write(data[len(data) // 2 :])
             else:
@@ -113,6 +146,8 @@ def atomic_torch_save(obj: Any, path: Path) -> None:
 
 def clean_temporaries(folder: Path) -> None:
     """Remove leftovers of interrupted atomic writes (``.name.*.tmp``) in ``folder``."""
+    if not Path(folder).is_dir():
+        return
     for tmp in Path(folder).glob(".*.tmp"):
         try:
             tmp.unlink()
@@ -180,14 +215,20 @@ class RunDir:
 
     # -------------------------------------------------------------- create / open
 
-    @classmethod
-    def create(cls, path: Path, config_yaml: str, info: dict[str, Any]) -> RunDir:
-        """Make a new run folder with its config and ``run.json``."""
+    @staticmethod
+    def check_new(path: Path) -> None:
+        """Refuse, before anything is built or written, a ``path`` that cannot become a new run."""
         path = Path(path)
         if (path / CONFIG).exists():
             raise RunDirError(f"{path} already holds a run; re-run the same command to resume it")
         if path.exists() and not path.is_dir():
             raise RunDirError(f"run directory {path} exists and is not a folder")
+
+    @classmethod
+    def create(cls, path: Path, config_yaml: str, info: dict[str, Any]) -> RunDir:
+        """Make a new run folder with its config and ``run.json``."""
+        path = Path(path)
+        cls.check_new(path)
         run = cls(path)
         for folder in (path, run.checkpoints, run.replay, run.tensorboard):
             folder.mkdir(parents=True, exist_ok=True)
@@ -211,6 +252,40 @@ class RunDir:
     @staticmethod
     def is_run(path: Path) -> bool:
         return (Path(path) / CONFIG).is_file()
+
+    def check_layout(self) -> None:
+        """Refuse a run whose own folders (e.g. a symlinked ``checkpoints/``) lead outside it."""
+        for name in LAYOUT:
+            self.inside(name)
+
+    def clean_temporaries(self) -> None:
+        """Remove the leftovers of atomic writes that a crash interrupted, in every run folder."""
+        for name in ("", *LAYOUT):
+            folder = self.path / name
+            if not folder.is_symlink():
+                clean_temporaries(folder)
+
+    @contextlib.contextmanager
+    def lock(self) -> Iterator[None]:
+        """Hold an exclusive lock on the run for the duration: a second ``csdream train`` on the
+        same run fails at once instead of interleaving its writes. The operating system releases
+        the lock when the process dies, so a killed run is never left locked."""
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: no locking
+            yield
+            return
+        handle = (self.path / LOCK).open("a")
+        try:
+            try:
+                fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                raise RunDirError(
+                    f"run {self.path} is in use by another 'csdream train' process; wait for it to finish or stop it"
+                ) from None
+            yield
+        finally:
+            handle.close()
 
     def config_dict(self) -> dict[str, Any]:
         try:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import os
 import sys
+import warnings
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -32,13 +33,29 @@ def fail(message: str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
+def _one_line_warning(message: Warning | str, category: type[Warning], *_args: Any, **_kwargs: Any) -> None:
+    """Show a warning as ``warning: <message>`` on stderr (no source line), as errors are shown."""
+    text = " ".join(str(message).split())
+    err_console.print(f"[yellow]warning:[/] {text}", highlight=False, soft_wrap=True)
+
+
 def handle_errors(func: F) -> F:
-    """Turn :class:`CsdreamError` (and Ctrl-C) into one line and a non-zero exit, unless --debug."""
+    """Turn :class:`CsdreamError` (and Ctrl-C) into one line and a non-zero exit, unless --debug.
+
+    Warnings (e.g. a corrupt video that is skipped) are shown as one ``warning:`` line each.
+    """
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
+        if not debug_enabled():
+            # FFmpeg (inside OpenCV) logs its own lines, e.g. "moov atom not found", on stderr for a
+            # corrupt video; csdream already reports that file in one warning line of its own.
+            os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
         try:
-            return func(*args, **kwargs)
+            with warnings.catch_warnings():
+                if not debug_enabled():
+                    warnings.showwarning = _one_line_warning
+                return func(*args, **kwargs)
         except CsdreamError as exc:
             if debug_enabled():
                 raise

@@ -11,7 +11,7 @@ from rich.table import Table
 
 from ..config import ResolvedConfig, load_config, resolve_dict, validate
 from ..config.loader import apply_overrides
-from ..errors import RunDirError
+from ..errors import CsdreamError, RunDirError
 from ..rundir import RunDir
 from .common import PRESET_HELP, console, handle_errors, set_option
 
@@ -93,36 +93,59 @@ def train(
 ) -> None:
     """Train a world model and agent; running the same command again resumes from the last checkpoint."""
     from ..training.device import resolve_device
-    from ..training.loop import Trainer
+    from ..training.loop import Trainer, TrainingInterrupted
 
     cfg, path, resuming = resolve_run(preset, overrides, run_dir, seed, steps, device)
     torch_device = resolve_device(cfg.device)
-    if resuming:
-        run = RunDir.open(path)
-        console.print(f"resuming run [bold]{path}[/]", highlight=False)
-    else:
-        run = RunDir.create(
-            path,
-            cfg.to_yaml(),
-            {"preset": preset, "seed": cfg.seed, "device": str(torch_device),
-             "world_model": cfg.world_model.name, "simulator": cfg.simulator.name,
-             "distractor": cfg.distractor.name},
-        )
-        console.print(f"new run [bold]{path}[/] ({cfg.world_model.name} on {cfg.simulator.name}, device {torch_device})",
-                      highlight=False)
-    trainer = Trainer(cfg, run, torch_device, console)
-    run.update_info(simulator_info=getattr(trainer.env, "run_info", {}), device=str(torch_device))
-    run.update_info(status="running")
-    summary = trainer.train(cfg.train.steps, show_progress=progress)
+    if not resuming:
+        RunDir.check_new(path)
+    # Build the simulator and the agent, and read the checkpoint to resume, before anything is
+    # written: a missing video folder, an image size the encoder cannot take or a checkpoint of
+    # another world model fails here, leaving no half-made run folder and an existing one as it was.
+    trainer = Trainer(cfg, RunDir(path), torch_device, console)
+    try:
+        if resuming:
+            console.print(f"resuming run [bold]{path}[/]", highlight=False, soft_wrap=True)
+            trainer.resume()
+            run = trainer.run
+        else:
+            run = RunDir.create(
+                path,
+                cfg.to_yaml(),
+                {"preset": preset, "seed": cfg.seed, "device": str(torch_device),
+                 "world_model": cfg.world_model.name, "simulator": cfg.simulator.name,
+                 "distractor": cfg.distractor.name},
+            )
+            console.print(f"new run [bold]{path}[/] ({cfg.world_model.name} on {cfg.simulator.name}, "
+                          f"device {torch_device})", highlight=False, soft_wrap=True)
+        with run.lock():
+            run.update_info(simulator_info=getattr(trainer.env, "run_info", {}), device=str(torch_device),
+                            status="running")
+            try:
+                summary = trainer.train(cfg.train.steps, show_progress=progress)
+            except CsdreamError as exc:
+                _mark(run, status="interrupted" if isinstance(exc, TrainingInterrupted) else "failed", error=str(exc))
+                raise
+    finally:
+        trainer.close()
     finished = summary["env_steps"] >= cfg.train.steps and not summary.get("stopped_by")
-    run.update_info(status="finished" if finished else "stopped", env_steps=summary["env_steps"],
-                    updates=summary["updates"], episodes=summary["episodes"])
+    _mark(run, status="finished" if finished else "stopped", env_steps=summary["env_steps"],
+          updates=summary["updates"], episodes=summary["episodes"])
     _print_summary(summary)
+
+
+def _mark(run: RunDir, **fields: Any) -> None:
+    """Record the run's status in ``run.json``; a failure to (a full disk) must not hide the real outcome."""
+    try:
+        run.update_info(**fields)
+    except OSError as exc:
+        console.print(f"[yellow]warning: could not update {run.info_path}: {exc.strerror or exc}[/]", highlight=False)
 
 
 def _print_summary(summary: dict[str, Any]) -> None:
     table = Table(title="training summary", show_header=False)
-    for key in ("run_dir", "env_steps", "updates", "episodes", "last_return", "resumed_from", "seconds"):
+    for key in ("run_dir", "env_steps", "updates", "episodes", "last_return", "resumed_from", "skipped_updates",
+                "seconds"):
         value = summary.get(key)
         if isinstance(value, float):
             value = f"{value:.2f}"
@@ -136,6 +159,6 @@ def _print_summary(summary: dict[str, Any]) -> None:
         console.print(
             f"stopped by {summary['stopped_by']} at env step {summary['env_steps']}; a checkpoint was written. "
             f"Resume with: csdream train --run-dir {summary['run_dir']}",
-            highlight=False,
+            highlight=False, soft_wrap=True,
         )
     console.print(json.dumps({k: summary[k] for k in ("run_dir", "env_steps", "updates", "episodes")}), highlight=False)

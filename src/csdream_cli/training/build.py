@@ -12,7 +12,7 @@ import torch
 from .. import registry
 from ..config import ResolvedConfig, validate
 from ..rundir import RunDir
-from .checkpoint import check_compatible, load_checkpoint
+from .checkpoint import check_compatible, load_agent_state, load_checkpoint
 
 
 def build_agent(cfg: ResolvedConfig, obs_shape: tuple[int, ...], action_space: gym.Space, device: torch.device) -> Any:
@@ -37,10 +37,15 @@ class LoadedRun:
 
 
 def load_run(path: Path, checkpoint: str | int = "latest", device: torch.device | str = "cpu") -> LoadedRun:
-    """Reopen ``path`` and load ``checkpoint`` (``latest`` or an env step) into a fresh agent."""
+    """Reopen ``path`` and load ``checkpoint`` (``latest`` or an env step) into a fresh agent.
+
+    Reads only: a folder that is not a run, a run without checkpoints, an unsafe or damaged
+    checkpoint, or one made for another world model is a one-line :class:`RunDirError`.
+    """
     from ..simulators import make as make_simulator
 
     run = RunDir.open(Path(path))
+    run.check_layout()
     cfg = validate(run.config_dict(), source=str(run.config_path))
     ckpt_path = run.find_checkpoint(checkpoint)
     data = load_checkpoint(ckpt_path, map_location=device)
@@ -50,6 +55,6 @@ def load_run(path: Path, checkpoint: str | int = "latest", device: torch.device 
         agent = build_agent(cfg, env.observation_space.shape, env.action_space, torch.device(device))
     finally:
         env.close()
-    agent.load_state_dict(data["agent"])
+    load_agent_state(agent, data, ckpt_path)
     step = int(data.get("counters", {}).get("env_steps", 0))
     return LoadedRun(run=run, cfg=cfg, agent=agent, checkpoint=ckpt_path, step=step, data=data)

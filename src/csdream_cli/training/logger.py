@@ -1,4 +1,9 @@
-"""Metrics to ``metrics.jsonl`` (one JSON object per logged step) and to TensorBoard."""
+"""Metrics to ``metrics.jsonl`` (one JSON object per logged step) and to TensorBoard.
+
+Lines are appended and flushed one at a time, so a kill can at worst tear the last line; reopening
+the file drops it (atomically). Steps only increase: a step not beyond the last logged one is
+dropped, so a resumed run never logs a step twice.
+"""
 
 from __future__ import annotations
 
@@ -23,6 +28,11 @@ def read_metrics(path: Path) -> list[dict[str, Any]]:
         if isinstance(row, dict):
             rows.append(row)
     return rows
+
+
+def last_logged_step(path: Path) -> int:
+    """The step of the last complete line of a metrics file (``-1`` if none); reads only."""
+    return max((int(r.get("step", -1)) for r in read_metrics(path)), default=-1)
 
 
 def repair_metrics(path: Path) -> int:

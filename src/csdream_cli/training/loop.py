@@ -4,15 +4,32 @@ Read top to bottom: build simulator, world model and agent; reopen the replay an
 checkpoint if the run directory already has them; then alternate environment steps (random policy
 during prefill) with ``train_ratio / (batch_size * batch_length)`` updates per agent step, saving
 each finished episode at once, logging metrics, evaluating and checkpointing periodically.
-SIGINT/SIGTERM stop at the next safe point with a checkpoint.
+
+Failures:
+
+* **Kill at any moment** (SIGKILL, power loss): every file is written atomically, so re-running the
+  same command resumes from the newest checkpoint, keeps every finished episode, drops the torn
+  last line of ``metrics.jsonl`` if any, and continues the step counter past everything already on
+  disk (no episode index or metric step repeats). Only the unfinished episode is lost.
+* **SIGINT/SIGTERM**: the current update finishes, a checkpoint is written and the run exits 0
+  saying how to resume; a second signal stops at once (the last checkpoint stays valid).
+* **Non-finite losses or gradients**: the update is skipped (the agent leaves parameters and
+  optimiser state untouched) and named in the output and ``metrics.jsonl``; after
+  ``train.max_bad_updates`` in a row the run stops with :class:`TrainingStopped` and the last
+  checkpoint, written before the streak, is left as it was.
+* **A write that fails** (full disk): :class:`CheckpointWriteError` or :class:`RunWriteError`, one
+  line; earlier checkpoints and episodes are intact.
 """
 
 from __future__ import annotations
 
+import errno
 import math
+import random
 import signal
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,9 +42,10 @@ from ..errors import CsdreamError
 from ..rundir import RunDir
 from ..simulators import make as make_simulator
 from .build import build_agent
-from .checkpoint import check_compatible, latest_loadable, restore_rng, rng_state, save_checkpoint
+from .checkpoint import check_compatible, latest_checkpoint_data, load_agent_state, restore_rng, rng_state
+from .checkpoint import save_checkpoint
 from .evaluate import action_dim, random_action, rollout, to_env_action
-from .logger import MetricsLogger
+from .logger import MetricsLogger, last_logged_step
 from .replay import Replay
 
 
@@ -35,6 +53,18 @@ class TrainingStopped(CsdreamError):
     """Training stopped itself (e.g. too many non-finite updates); the last checkpoint is intact."""
 
     exit_code = 3
+
+
+class TrainingInterrupted(CsdreamError):
+    """A second SIGINT/SIGTERM: stop at once, without the final checkpoint."""
+
+    exit_code = 130
+
+
+class RunWriteError(CsdreamError):
+    """Saving an episode or a metrics line failed (e.g. the disk is full); checkpoints are intact."""
+
+    exit_code = 4
 
 
 @dataclass
@@ -46,8 +76,15 @@ class Counters:
     updates: int = 0
     episodes: int = 0
     bad_updates: int = 0  # consecutive updates skipped for non-finite values
+    skipped_updates: int = 0  # all updates skipped for non-finite values
     update_base: int = 0  # agent step from which the update schedule counts (no catch-up on resume)
     updates_at_base: int = 0
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Counters:
+        """Counters from a checkpoint (fields it lacks keep their defaults)."""
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: int(v) for k, v in data.items() if k in names})
 
 
 def stream(seed: int, name: str) -> np.random.Generator:
@@ -63,69 +100,141 @@ def episode_seed(seed: int, split: str, index: int) -> int:
 
 
 class Trainer:
-    """One training run in one run directory."""
+    """One training run in one run directory.
+
+    Building a trainer creates the simulator and the agent, which validates everything a config
+    can get wrong (a missing video folder, an image size the encoder cannot take), and writes
+    nothing: ``csdream train`` builds it before it creates the run folder.
+    """
 
     def __init__(self, cfg: ResolvedConfig, run: RunDir, device: torch.device, console: Console | None = None) -> None:
         self.cfg, self.run, self.device = cfg, run, device
         self.console = console or Console()
         self.train_cfg = cfg.train
+        random.seed(cfg.seed)
         torch.manual_seed(cfg.seed)
         self.env = make_simulator(cfg, seed=cfg.seed, split="train")
-        self.obs_shape = tuple(self.env.observation_space.shape)
-        self.action_space = self.env.action_space
-        self.agent = build_agent(cfg, self.obs_shape, self.action_space, device)
+        try:
+            self.obs_shape = tuple(self.env.observation_space.shape)
+            self.action_space = self.env.action_space
+            self.agent = build_agent(cfg, self.obs_shape, self.action_space, device)
+        except BaseException:
+            self.env.close()
+            raise
         self.explore_rng = stream(cfg.seed, "explore")
         self.sampler_rng = stream(cfg.seed, "sampler")
         self.counters = Counters()
         self.action_repeat = int(getattr(self.env, "action_repeat", 1))
         tc = self.train_cfg
-        memmap = run.path / "replay_memmap" / "image.npy" if tc.replay_memmap else None
-        self.replay = Replay(tc.replay_capacity, self.obs_shape, action_dim(self.action_space), run.replay, memmap)
+        self.replay: Replay | None = None  # opened by resume(): it may create the memmap file
         self.updates_per_step = tc.train_ratio / (tc.batch_size * tc.batch_length)
         self.resumed_from: str | None = None
+        self._resumed = False
+        self._closed = False
         self._stop_signal: int | None = None
         self.last_return: float | None = None
-        self.last_metrics: dict[str, float] = {}
+        self.last_metrics: dict[str, Any] = {}
+        self._sums: dict[str, float] = {}  # update metrics summed since the last logged row
+        self._summed = 0
+
+    def close(self) -> None:
+        """Close the simulator (``train`` does it when it returns); closing twice is harmless."""
+        if not self._closed:
+            self._closed = True
+            self.env.close()
 
     # ------------------------------------------------------------------ resume / checkpoint
 
-    def resume(self, logged_step: int = 0) -> None:
-        """Continue from the newest loadable checkpoint and the saved replay episodes."""
-        found = latest_loadable(self.run, map_location=self.device)
+    def _open_replay(self) -> Replay:
+        tc = self.train_cfg
+        memmap = self.run.inside("replay_memmap/image.npy") if tc.replay_memmap else None
+        return Replay(tc.replay_capacity, self.obs_shape, action_dim(self.action_space), self.run.replay, memmap)
+
+    def resume(self) -> None:
+        """Continue from the newest checkpoint and the saved replay episodes (a new run: no-op).
+
+        Everything is read and checked before anything is changed, so an incompatible or damaged
+        checkpoint fails with nothing in the run written. Restored: the networks, optimisers and
+        return normaliser (the agent state), the counters and every RNG stream. Episodes that
+        finished after the checkpoint are kept; the counters then move past them and past the last
+        logged metric step, so no episode index or metric step repeats, and the update schedule
+        restarts from there instead of catching up (sheeprl#280's OOM). Resuming exactly where the
+        checkpoint was taken keeps the schedule, so training continues as if never stopped.
+        """
+        if self._resumed:
+            return
+        self.run.check_layout()
+        found = latest_checkpoint_data(self.run, map_location=self.device)
         if found is not None:
             path, data = found
             check_compatible(data, path, self.cfg.world_model.name, self.cfg.simulator.name)
+            load_agent_state(self.agent, data, path)
+            self.counters = Counters.from_dict(data["counters"])
+            restore_rng(data["rng"], self.explore_rng, self.sampler_rng)
+            self.last_metrics = dict(data.get("metrics", {}))
+            self.last_return = data.get("last_return")
+            self.resumed_from = path.name
+        self.replay = self._open_replay()
         episodes = self.replay.load()
         files = Replay.episode_files(self.run.replay)
         last_saved = Replay.episode_env_step(files[-1]) if files else 0
-        if found is not None:
-            self.agent.load_state_dict(data["agent"])
-            self.counters = Counters(**data["counters"])
-            restore_rng(data["rng"], self.explore_rng, self.sampler_rng)
-            self.resumed_from = path.name
-        # Episodes that finished after the checkpoint are kept (nothing is lost); the step counter
-        # moves past them and past the last logged step, so no metric step repeats, and the update
-        # schedule restarts from here instead of catching up (sheeprl#280's OOM).
+        logged_step = last_logged_step(self.run.metrics_path)
         c = self.counters
+        at_checkpoint = c.env_steps
         c.env_steps = max(c.env_steps, last_saved, logged_step)
         c.agent_steps = max(c.agent_steps, c.env_steps // self.action_repeat)
-        c.episodes = max(c.episodes, episodes)
-        c.update_base, c.updates_at_base = c.agent_steps, c.updates
+        c.episodes = max(c.episodes, self.replay.saved_episodes)
+        if c.env_steps != at_checkpoint or found is None:
+            c.update_base, c.updates_at_base = c.agent_steps, c.updates
+        self._resumed = True
+        self._report_resume(found is not None, at_checkpoint, episodes)
 
-    def checkpoint(self) -> None:
-        payload = {
+    def _report_resume(self, had_checkpoint: bool, at_checkpoint: int, episodes: int) -> None:
+        c = self.counters
+        if not had_checkpoint and not episodes and c.env_steps == 0:
+            return  # a new run
+        steps = len(self.replay) if self.replay is not None else 0
+        if had_checkpoint:
+            head = (f"resuming from checkpoint {self.run.checkpoints.name}/{self.resumed_from} "
+                    f"(env step {at_checkpoint}, {c.updates} updates)")
+        else:
+            head = "no checkpoint yet: the networks start afresh"
+        tail = f"; replay: {episodes} saved episode{'' if episodes == 1 else 's'} ({steps} steps)"
+        if c.env_steps != at_checkpoint:
+            tail += f"; steps already on disk after it are kept, so counting continues at env step {c.env_steps}"
+        self.console.print(head + tail, highlight=False, soft_wrap=True)
+
+    def state_payload(self) -> dict[str, Any]:
+        """What a checkpoint holds: tensors and plain containers only."""
+        return {
             "world_model": self.cfg.world_model.name,
             "simulator": self.cfg.simulator.name,
             "counters": asdict(self.counters),
             "agent": self.agent.state_dict(),
             "rng": rng_state(self.explore_rng, self.sampler_rng),
+            # the latest episode and update statistics, so the first log line after a resume is
+            # the one an uninterrupted run writes
+            "metrics": {k: v for k, v in self.last_metrics.items() if isinstance(v, (int, float, str))},
+            "last_return": self.last_return,
         }
-        save_checkpoint(self.run, self.counters.env_steps, payload, self.train_cfg.keep_checkpoints)
+
+    def checkpoint(self) -> None:
+        save_checkpoint(self.run, self.counters.env_steps, self.state_payload(), self.train_cfg.keep_checkpoints)
 
     # ------------------------------------------------------------------ the loop
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
+        if self._stop_signal is not None:  # the second one: stop now
+            latest = self.run.latest_checkpoint()
+            raise TrainingInterrupted(
+                f"interrupted again ({signal.Signals(signum).name}): stopped without a final checkpoint; "
+                f"re-run the same command to resume from {latest.name if latest else 'the start'}"
+            )
         self._stop_signal = signum
+        self.console.print(
+            f"{signal.Signals(signum).name}: stopping after the current update and writing a checkpoint "
+            "(send it again to stop at once)", highlight=False, soft_wrap=True,
+        )
 
     def _updates_owed(self) -> int:
         c = self.counters
@@ -136,26 +245,40 @@ class Trainer:
         return max(0, target - c.updates)
 
     def _update(self) -> None:
-        tc = self.train_cfg
+        tc, c = self.train_cfg, self.counters
         batch_np = self.replay.sample(tc.batch_size, tc.batch_length, self.sampler_rng)
         batch = {k: torch.from_numpy(v).to(self.device, non_blocking=True) for k, v in batch_np.items()}
         metrics = self.agent.train_step(batch)
-        self.counters.updates += 1
-        if metrics.get("nonfinite"):
-            self.counters.bad_updates += 1
+        c.updates += 1
+        bad = metrics.get("nonfinite")
+        if not bad:  # logged rows hold the mean over the updates since the previous row
+            for key, value in metrics.items():
+                if isinstance(value, float) and key != "skipped_update":
+                    self._sums[key] = self._sums.get(key, 0.0) + value
+            self._summed += 1
+        self.last_metrics.update({k: v for k, v in metrics.items() if isinstance(v, (int, float))})
+        self.last_metrics.pop("train/nonfinite", None)
+        if bad:
+            c.bad_updates += 1
+            c.skipped_updates += 1
+            self.last_metrics["train/nonfinite"] = bad
+            self.last_metrics["train/skipped_updates"] = c.skipped_updates
             self.console.print(
-                f"[yellow]update {self.counters.updates} skipped: non-finite {metrics['nonfinite']}[/]"
+                f"[yellow]update {c.updates} skipped: non-finite {bad} "
+                f"({c.bad_updates} in a row; the run stops after {tc.max_bad_updates})[/]", highlight=False,
+                soft_wrap=True,
             )
-            if self.counters.bad_updates >= tc.max_bad_updates:
+            if c.bad_updates >= tc.max_bad_updates:
                 latest = self.run.latest_checkpoint()
+                kept = (f"the last good checkpoint {latest.name} is intact; re-run the same command to resume from it"
+                        if latest else "no checkpoint was written yet")
                 raise TrainingStopped(
-                    f"training stopped: {self.counters.bad_updates} consecutive updates had non-finite values "
-                    f"(last: {metrics['nonfinite']}); the last good checkpoint is "
-                    f"{latest if latest else 'none (no checkpoint was written yet)'}"
+                    f"training stopped at env step {c.env_steps}: {c.bad_updates} consecutive updates had "
+                    f"non-finite values (last: {bad}); {kept}. Lower the learning rates or check the rewards"
                 )
         else:
-            self.counters.bad_updates = 0
-        self.last_metrics = {k: v for k, v in metrics.items() if isinstance(v, (int, float))}
+            c.bad_updates = 0
+            self.last_metrics["train/skipped_updates"] = c.skipped_updates
 
     def evaluate(self, episodes: int) -> dict[str, float]:
         env = make_simulator(self.cfg, seed=self.cfg.seed, split="eval")
@@ -170,94 +293,47 @@ class Trainer:
         return {"eval/return_mean": float(np.mean(returns)), "eval/return_std": float(np.std(returns))}
 
     def train(self, total_env_steps: int | None = None, show_progress: bool = True) -> dict[str, Any]:
-        """Run until ``total_env_steps`` (default ``train.steps``); returns a summary."""
+        """Run until ``total_env_steps`` (default ``train.steps``); returns a summary.
+
+        Raises:
+            TrainingStopped: ``train.max_bad_updates`` consecutive non-finite updates.
+            TrainingInterrupted: a second SIGINT/SIGTERM.
+            CheckpointWriteError, RunWriteError: a write failed (e.g. a full disk).
+        """
         tc = self.train_cfg
         total = int(total_env_steps or tc.steps)
-        logger = MetricsLogger(self.run.metrics_path, self.run.tensorboard)
-        self.resume(logged_step=max(logger.last_step, 0))
+        try:
+            self.resume()
+            self.run.clean_temporaries()
+            logger = MetricsLogger(self.run.metrics_path, self.run.tensorboard)
+        except BaseException:
+            self.close()
+            raise
         c = self.counters  # bound after resume(), which replaces the counters
         previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        dim = action_dim(self.action_space)
-        next_log = (c.env_steps // tc.log_every + 1) * tc.log_every
-        next_ckpt = (c.env_steps // tc.checkpoint_every + 1) * tc.checkpoint_every
-        next_eval = (c.env_steps // tc.eval_every + 1) * tc.eval_every if tc.eval_every else None
-        start_time, start_env, start_updates = time.time(), c.env_steps, c.updates
-        update_time = 0.0
-        progress = Progress(
-            TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("env steps"),
-            TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[stats]}"),
-            console=self.console, disable=not show_progress, transient=False,
-        )
-        state = self.agent.initial_policy_state(1)
-        obs, info = self.env.reset(seed=episode_seed(self.cfg.seed, "train", c.episodes))
-        self.replay.add(obs, np.zeros(dim, np.float32), 0.0, True, False)
-        is_first, episode_return = True, 0.0
+        start_time, start = time.time(), (c.env_steps, c.updates)
         stopped_by = None
         try:
-            with progress:
-                task = progress.add_task("train", total=total, completed=min(c.env_steps, total), stats="")
-                while c.env_steps < total:
-                    if self._stop_signal is not None:
-                        stopped_by = signal.Signals(self._stop_signal).name
-                        break
-                    # ---- act
-                    if c.env_steps < tc.prefill:
-                        action = random_action(self.action_space, self.explore_rng)
-                    else:
-                        obs_t = torch.from_numpy(np.ascontiguousarray(obs[None])).to(self.device)
-                        first_t = torch.tensor([is_first], device=self.device)
-                        action_t, state = self.agent.act(obs_t, state, first_t, explore=True)
-                        action = action_t[0].float().cpu().numpy()
-                    obs, reward, terminated, truncated, info = self.env.step(to_env_action(action, self.action_space))
-                    is_first = False
-                    c.agent_steps += 1
-                    c.env_steps += self.action_repeat
-                    episode_return += float(reward)
-                    self.replay.add(obs, action, float(reward), False, bool(terminated))
-                    if terminated or truncated:
-                        self.replay.finish_episode(c.env_steps)
-                        c.episodes += 1
-                        self.last_return = episode_return
-                        logger_row = {"episode/return": episode_return, "episode/count": c.episodes}
-                        self.last_metrics.update(logger_row)
-                        obs, info = self.env.reset(seed=episode_seed(self.cfg.seed, "train", c.episodes))
-                        self.replay.add(obs, np.zeros(dim, np.float32), 0.0, True, False)
-                        state = self.agent.initial_policy_state(1)
-                        is_first, episode_return = True, 0.0
-                    # ---- learn
-                    t0 = time.time()
-                    for _ in range(self._updates_owed()):
-                        self._update()
-                    update_time += time.time() - t0
-                    # ---- evaluate, log, checkpoint
-                    if next_eval is not None and c.env_steps >= next_eval and tc.eval_episodes > 0:
-                        self.last_metrics.update(self.evaluate(tc.eval_episodes))
-                        next_eval += tc.eval_every
-                    if c.env_steps >= next_log:
-                        elapsed = max(time.time() - start_time, 1e-9)
-                        row = {
-                            **self.last_metrics,
-                            "perf/env_steps_per_s": (c.env_steps - start_env) / elapsed,
-                            "perf/updates_per_s": (c.updates - start_updates) / elapsed,
-                            "perf/update_time_fraction": update_time / elapsed,
-                            "train/updates": c.updates,
-                            "train/replay_steps": len(self.replay),
-                        }
-                        logger.log(c.env_steps, row)
-                        next_log += tc.log_every
-                        if not self.console.is_terminal and show_progress:
-                            self.console.print(self._stats_text(row, c.env_steps, total), highlight=False)
-                    if c.env_steps >= next_ckpt:
-                        self.checkpoint()
-                        next_ckpt += tc.checkpoint_every
-                    progress.update(task, completed=min(c.env_steps, total), stats=self._stats_text(self.last_metrics, None, None, elapsed=time.time() - start_time, env0=start_env, upd0=start_updates))
-            self.checkpoint()
+            stopped_by = self._loop(total, logger, show_progress, start_time)
+            if (c.env_steps, c.updates) != start or not self.run.checkpoint_path(c.env_steps).exists():
+                self.checkpoint()  # (a run re-opened with nothing left to do keeps its checkpoint as it is)
+        except TrainingStopped:
+            logger.log(c.env_steps, {**self.last_metrics, "train/stopped": "non-finite updates"})
+            raise
+        except OSError as exc:  # an episode or metrics write (checkpoints raise CheckpointWriteError)
+            if not self._is_write_error(exc):
+                raise
+            latest = self.run.latest_checkpoint()
+            raise RunWriteError(
+                f"could not write {exc.filename or 'to the run directory'}: {exc.strerror or exc}; "
+                f"{f'the last checkpoint {latest.name} is intact' if latest else 'no checkpoint was written yet'}. "
+                "Free some space and re-run the same command to resume"
+            ) from None
         finally:
             for s, handler in previous.items():
                 signal.signal(s, handler)
             logger.close()
-            self.env.close()
-        elapsed = time.time() - start_time
+            self.close()
         return {
             "run_dir": str(self.run.path),
             "env_steps": c.env_steps,
@@ -266,9 +342,98 @@ class Trainer:
             "last_return": self.last_return,
             "resumed_from": self.resumed_from,
             "stopped_by": stopped_by,
-            "seconds": elapsed,
+            "seconds": time.time() - start_time,
             "final_metrics": self.last_metrics,
+            "skipped_updates": c.skipped_updates,
         }
+
+    def _is_write_error(self, exc: OSError) -> bool:
+        """Whether ``exc`` is the failure of a write into the run (not, say, of the simulator)."""
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EIO):
+            return True
+        if not exc.filename:
+            return False
+        root = self.run.path.resolve()
+        return root in Path(str(exc.filename)).resolve().parents
+
+    def _loop(self, total: int, logger: MetricsLogger, show_progress: bool, start_time: float) -> str | None:
+        """Act, learn, evaluate, log and checkpoint until ``total`` env steps or a signal (its name)."""
+        tc, c = self.train_cfg, self.counters
+        dim = action_dim(self.action_space)
+        next_log = (c.env_steps // tc.log_every + 1) * tc.log_every
+        next_ckpt = (c.env_steps // tc.checkpoint_every + 1) * tc.checkpoint_every
+        next_eval = (c.env_steps // tc.eval_every + 1) * tc.eval_every if tc.eval_every else None
+        start_env, start_updates, update_time = c.env_steps, c.updates, 0.0
+        progress = Progress(
+            TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("env steps"),
+            TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[stats]}"),
+            console=self.console, disable=not show_progress, transient=False,
+        )
+        state = self.agent.initial_policy_state(1)
+        obs, _ = self.env.reset(seed=episode_seed(self.cfg.seed, "train", c.episodes))
+        self.replay.add(obs, np.zeros(dim, np.float32), 0.0, True, False)
+        is_first, episode_return = True, 0.0
+        with progress:
+            task = progress.add_task("train", total=total, completed=min(c.env_steps, total), stats="")
+            while c.env_steps < total:
+                if self._stop_signal is not None:
+                    return signal.Signals(self._stop_signal).name
+                # ---- act
+                if c.env_steps < tc.prefill:
+                    action = random_action(self.action_space, self.explore_rng)
+                else:
+                    obs_t = torch.from_numpy(np.ascontiguousarray(obs[None])).to(self.device)
+                    first_t = torch.tensor([is_first], device=self.device)
+                    action_t, state = self.agent.act(obs_t, state, first_t, explore=True)
+                    action = action_t[0].float().cpu().numpy()
+                obs, reward, terminated, truncated, _ = self.env.step(to_env_action(action, self.action_space))
+                is_first = False
+                c.agent_steps += 1
+                c.env_steps += self.action_repeat
+                episode_return += float(reward)
+                self.replay.add(obs, action, float(reward), False, bool(terminated))
+                if terminated or truncated:
+                    self.replay.finish_episode(c.env_steps)
+                    c.episodes += 1
+                    self.last_return = episode_return
+                    self.last_metrics.update({"episode/return": episode_return, "episode/count": c.episodes})
+                    obs, _ = self.env.reset(seed=episode_seed(self.cfg.seed, "train", c.episodes))
+                    self.replay.add(obs, np.zeros(dim, np.float32), 0.0, True, False)
+                    state = self.agent.initial_policy_state(1)
+                    is_first, episode_return = True, 0.0
+                # ---- learn
+                t0 = time.time()
+                for _ in range(self._updates_owed()):
+                    self._update()
+                update_time += time.time() - t0
+                # ---- evaluate, log, checkpoint
+                if next_eval is not None and c.env_steps >= next_eval and tc.eval_episodes > 0:
+                    self.last_metrics.update(self.evaluate(tc.eval_episodes))
+                    next_eval += tc.eval_every
+                if c.env_steps >= next_log:
+                    elapsed = max(time.time() - start_time, 1e-9)
+                    means = {k: v / self._summed for k, v in self._sums.items()} if self._summed else {}
+                    self._sums, self._summed = {}, 0
+                    row = {
+                        **self.last_metrics,
+                        **means,
+                        "perf/env_steps_per_s": (c.env_steps - start_env) / elapsed,
+                        "perf/updates_per_s": (c.updates - start_updates) / elapsed,
+                        "perf/update_time_fraction": update_time / elapsed,
+                        "train/updates": c.updates,
+                        "train/replay_steps": len(self.replay),
+                    }
+                    logger.log(c.env_steps, row)
+                    next_log += tc.log_every
+                    if not self.console.is_terminal and show_progress:
+                        self.console.print(self._stats_text(row, c.env_steps, total), highlight=False)
+                if c.env_steps >= next_ckpt:
+                    self.checkpoint()
+                    next_ckpt += tc.checkpoint_every
+                stats = self._stats_text(self.last_metrics, None, None, elapsed=time.time() - start_time,
+                                         env0=start_env, upd0=start_updates)
+                progress.update(task, completed=min(c.env_steps, total), stats=stats)
+        return None
 
     def _stats_text(self, metrics: dict[str, Any], step: int | None, total: int | None, elapsed: float | None = None,
                     env0: int = 0, upd0: int = 0) -> str:

@@ -19,11 +19,13 @@ from __future__ import annotations
 
 import io
 import re
+import zipfile
 from collections import deque
 from pathlib import Path
 
 import numpy as np
 
+from ..errors import RunDirError
 from ..rundir import atomic_write_bytes
 
 _EPISODE = re.compile(r"^ep_(\d+)_(\d+)_(\d+)\.npz$")
@@ -159,8 +161,11 @@ class Replay:
             try:
                 with np.load(path) as data:
                     episode = {key: data[key] for key in KEYS}
-            except (OSError, ValueError, KeyError, EOFError) as exc:
-                raise RuntimeError(f"replay episode {path} is unreadable: {exc}") from exc
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+                raise RunDirError(
+                    f"replay episode {path} is unreadable ({type(exc).__name__}: {exc}); "
+                    f"move it out of {path.parent} and re-run"
+                ) from None
             self.add_episode(episode)
             self._open_start, self._open_len = None, 0
             count += 1
