@@ -24,8 +24,13 @@ fi
 PY=${PYTHON:-python3}
 # torch first and pinned, so that nothing pulls a different build.
 $PY -m pip install -q "torch==2.13.0"
-$PY -m pip install -q -e ".[dev]"
-# --with-plugins: also the plugin packages that live in plugins/ (PyBullet and Atari 100K).
+# --with-plugins (the test command): also the extras whose code the suite tests (Ray, Slurm via
+# submitit) and the plugin packages that live in plugins/ (PyBullet and Atari 100K).
+if [ "${1:-}" = "--with-plugins" ]; then
+  $PY -m pip install -q -e ".[dev,ray,slurm]"
+else
+  $PY -m pip install -q -e ".[dev]"
+fi
 if [ "${1:-}" = "--with-plugins" ]; then
   $PY -m pip install -q -e plugins/csdream-pybullet -e plugins/csdream-atari
 fi

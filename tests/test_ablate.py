@@ -136,7 +136,7 @@ class RecordingLauncher:
 @pytest.fixture
 def recorder(monkeypatch, fakes):
     launcher = RecordingLauncher()
-    monkeypatch.setattr(ablate_cli, "get_launcher", lambda name, jobs: launcher)
+    monkeypatch.setattr(ablate_cli, "get_launcher", lambda name, jobs, options=None: launcher)
     return launcher
 
 
@@ -384,8 +384,8 @@ def test_local_launcher_limits_parallel_jobs_and_logs(tmp_path):
 
 def test_launcher_choice_and_the_sweep_lock(tmp_path):
     assert get_launcher("local", 3).max_parallel == 3
-    with pytest.raises(PluginError, match=r"unknown launcher 'slurm'; choose from: local"):
-        get_launcher("slurm", 1)
+    with pytest.raises(PluginError, match=r"unknown launcher 'pbs'; choose from: local, ray, slurm"):
+        get_launcher("pbs", 1)
     with pytest.raises(PluginError, match=r"unknown launcher 'locl' \(did you mean 'local'\?\)"):
         get_launcher("locl", 1)
     with exclusive_lock(tmp_path / ".sweep.lock", "the sweep"):

@@ -34,7 +34,7 @@ from ..config.schema import TrainConfig
 from ..errors import ConfigError, CsdreamError, RunDirError, unknown_name
 from ..rundir import RunDir, atomic_write_text
 from ..training.logger import read_metrics
-from .launch import Job
+from ..launchers import Job
 
 #: The four models of paper Fig. 7 / Fig. 14, in the order the paper discusses them.
 VARIANTS: tuple[str, ...] = ("csdreamer", "no_mi", "no_cd", "dreamer")
@@ -348,11 +348,14 @@ def check_existing_runs(plan: SweepPlan, configs: dict[str, LoadedConfig]) -> No
 # --------------------------------------------------------------------------- manifest
 
 
-def manifest_dict(plan: SweepPlan) -> dict[str, Any]:
-    """The ``sweep.yaml`` content: the sweep's options and every run's folder, overrides and command."""
+def manifest_dict(plan: SweepPlan, launch: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The ``sweep.yaml`` content: the sweep's options, how this invocation launches the runs
+    (``launch``: launcher, parallelism, retries, resources; informative only, since a sweep may be
+    resumed elsewhere) and every run's folder, overrides and command."""
     return {
         "format": 1,
         "written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        **({"launch": launch} if launch else {}),
         "preset": plan.preset,
         "variants": list(plan.variants),
         "lambdas": list(plan.lambdas),
@@ -378,11 +381,13 @@ def manifest_dict(plan: SweepPlan) -> dict[str, Any]:
     }
 
 
-def write_sweep_files(plan: SweepPlan, configs: dict[str, LoadedConfig]) -> None:
+def write_sweep_files(plan: SweepPlan, configs: dict[str, LoadedConfig],
+                      launch: dict[str, Any] | None = None) -> None:
     """Write ``configs/<run>.yaml`` (each run's resolved config) and then ``sweep.yaml``, atomically."""
     for run in plan.runs:
         atomic_write_text(run.config_path, configs[run.name].to_yaml())
-    atomic_write_text(plan.manifest_path, yaml.safe_dump(manifest_dict(plan), sort_keys=False, width=1 << 30))
+    text = yaml.safe_dump(manifest_dict(plan, launch), sort_keys=False, width=1 << 30)
+    atomic_write_text(plan.manifest_path, text)
 
 
 def read_manifest(sweep_dir: Path) -> dict[str, Any] | None:

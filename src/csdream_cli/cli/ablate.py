@@ -2,17 +2,20 @@
 
 Expands variants x λ x seeds (λ only for ``csdreamer``), validates every run's config, writes them
 and a ``sweep.yaml`` manifest, trains each run as its own ``csdream train`` process, ``--jobs`` at a
-time, and aggregates the runs into ``SWEEP_DIR/report/``. Re-running the same command skips
-finished runs and resumes the others; ``--report SWEEP_DIR`` aggregates at any time.
+time, on this machine, a Ray cluster or Slurm (``--launcher``), and aggregates the runs into
+``SWEEP_DIR/report/``. The sweep's state is its folder, not the launcher: re-running the same
+command skips finished runs and resumes the others; ``--max-retries`` re-runs failed runs within
+one invocation; ``--report SWEEP_DIR`` aggregates at any time.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 import shlex
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,12 +25,15 @@ from rich.live import Live
 from rich.table import Table
 
 from ..analysis import aggregate
-from ..analysis.launch import JobState, JobStatus, Launcher, exclusive_lock, get_launcher, launcher_names
+from ..launchers import (
+    JobState, JobStatus, Launcher, LauncherOptions, close_launcher, exclusive_lock, get_launcher, launcher_names,
+    parse_resources, run_with_retries,
+)
 from ..analysis.sweep import (
     DEFAULT_TRAIN_COMMAND, VARIANTS, RunSpec, RunState, SweepPlan, check_existing_runs, plan_sweep, run_state,
     validate_plan, write_sweep_files,
 )
-from ..errors import ConfigError, unknown_name
+from ..errors import ConfigError, CsdreamError, unknown_name
 from .common import PRESET_HELP, console, handle_errors, set_option
 
 #: The ``csdream train`` command prefix each run uses (tests point it at a stand-in).
@@ -79,6 +85,17 @@ def parse_seeds(text: str) -> list[int]:
     return list(dict.fromkeys(values))
 
 
+def parse_pairs(values: Sequence[str], option: str) -> dict[str, str]:
+    """``["account=abc", "qos=high"]`` -> ``{"account": "abc", "qos": "high"}``."""
+    out: dict[str, str] = {}
+    for text in values:
+        key, sep, value = str(text).partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"{option} '{text}' is not NAME=VALUE (e.g. {option} account=my_lab)")
+        out[key.strip()] = value.strip()
+    return out
+
+
 # --------------------------------------------------------------------------- tables
 
 
@@ -127,8 +144,10 @@ class SweepProgress:
     STYLES = {"queued": "dim", "running": "cyan", "done": "green", "skipped": "green", "failed": "red",
               "stopped": "yellow"}
 
-    def __init__(self, plan: SweepPlan, states: dict[str, RunState], read_every_s: float = 2.0) -> None:
+    def __init__(self, plan: SweepPlan, states: dict[str, RunState], read_every_s: float = 2.0,
+                 attempts: int = 1) -> None:
         self.plan = plan
+        self.attempts = attempts
         self.states = dict(states)
         self.statuses: dict[str, JobStatus] = {}
         self.read_every_s = read_every_s
@@ -144,16 +163,27 @@ class SweepProgress:
             return "skipped" if self.states[run.name].status == "finished" else "queued"
         return status.state.value
 
+    def _label(self, run: RunSpec, state: str) -> str:
+        status = self.statuses.get(run.name)
+        text = f"[{self.STYLES[state]}]{state}[/]"
+        if status is not None and status.attempt > 1:
+            text += f" (try {status.attempt}/{self.attempts})"
+        if status is not None and status.node and state == "running":
+            text += f" on {status.node}"
+        return text
+
     def _refresh(self, run: RunSpec, state: str) -> RunState:
-        """Re-read a running run every ``read_every_s``, and an ended one once more."""
+        """Re-read a running run every ``read_every_s``, and an ended one once more (per try)."""
         now = time.monotonic()
+        status = self.statuses.get(run.name)
+        final_key = f"{run.name}#{status.attempt if status else 0}"
         if state == "running":
             if now - self._read_at.get(run.name, -math.inf) >= self.read_every_s:
                 self.states[run.name] = run_state(run.dir, run.steps)
                 self._read_at[run.name] = now
-        elif state != "queued" and run.name not in self._final:
+        elif state != "queued" and final_key not in self._final:
             self.states[run.name] = run_state(run.dir, run.steps)
-            self._final.add(run.name)
+            self._final.add(final_key)
         return self.states[run.name]
 
     def render(self) -> Table:
@@ -167,7 +197,7 @@ class SweepProgress:
             info = self._refresh(run, state)
             step = f"{max(info.last_step, 0)}/{run.steps}"
             ret = "" if info.last_return is None else f"{info.last_return:.1f}"
-            table.add_row(run.name, f"[{self.STYLES[state]}]{state}[/]", step, ret)
+            table.add_row(run.name, self._label(run, state), step, ret)
         table.title = ", ".join(f"{n} {s}" for s, n in counts.items())
         return table
 
@@ -226,10 +256,37 @@ def ablate(
     steps: int | None = typer.Option(
         None, "--steps", min=1, help="environment steps per run (default: the preset's train.steps)"
     ),
-    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="runs trained at the same time"),
+    jobs: int | None = typer.Option(
+        None, "--jobs", "-j", min=1,
+        help="runs trained at the same time (default: 1 on this machine; on ray/slurm every run, as resources allow)",
+    ),
     out: Path | None = typer.Option(None, "--out", "-o", help="sweep folder (default: runs/ablate-<preset>)"),
     overrides: list[str] = set_option(),
     launcher: str = typer.Option("local", "--launcher", help="where runs are trained: " + " | ".join(launcher_names())),
+    max_retries: int = typer.Option(
+        0, "--max-retries", min=0, help="re-run a failed run up to N more times (it resumes from its checkpoint)"
+    ),
+    address: str | None = typer.Option(
+        None, "--address", help="ray: the cluster to use (ray://head:10001, head:6379 or auto; default: a local Ray)"
+    ),
+    resources: str | None = typer.Option(
+        None, "--resources", metavar="NAME=N,...",
+        help="ray/slurm: per run, e.g. num_cpus=4,num_gpus=1,memory_gb=16 (ray: also custom resources)",
+    ),
+    slurm_partition: str | None = typer.Option(None, "--slurm-partition", help="slurm: the partition to submit to"),
+    slurm_time: int | None = typer.Option(
+        None, "--slurm-time", min=1, metavar="MINUTES",
+        help="slurm: time limit per run (default 1440); a run that reaches it checkpoints and is requeued",
+    ),
+    slurm_option: list[str] = typer.Option(
+        [], "--slurm-option", metavar="NAME=VALUE", help="slurm: another sbatch option, e.g. account=lab (repeatable)"
+    ),
+    slurm_setup: list[str] = typer.Option(
+        [], "--slurm-setup", metavar="COMMAND", help="slurm: a shell line run before each run, e.g. 'module load cuda'"
+    ),
+    slurm_cluster: str | None = typer.Option(
+        None, "--slurm-cluster", help="slurm: 'slurm' (sbatch, the default) or 'local' (submitit's local executor)"
+    ),
     dry_run: bool = typer.Option(False, "--dry-run", help="print the grid and the commands; write and launch nothing"),
     report_dir: Path | None = typer.Option(
         None, "--report", metavar="SWEEP_DIR", help="only aggregate SWEEP_DIR into SWEEP_DIR/report (even mid-sweep)"
@@ -247,17 +304,27 @@ def ablate(
         lambdas=None if lambdas is None else parse_lambdas(lambdas), seeds=parse_seeds(seeds), steps=steps,
         overrides=list(overrides), train_command=TRAIN_COMMAND,
     )
+    options = LauncherOptions(
+        address=address, resources=parse_resources(resources), slurm_partition=slurm_partition,
+        slurm_time_min=slurm_time, slurm_options=parse_pairs(slurm_option, "--slurm-option"),
+        slurm_setup=tuple(slurm_setup), slurm_cluster=slurm_cluster, state_dir=plan.sweep_dir.absolute(),
+    )
     configs = validate_plan(plan)
     if dry_run:
         check_existing_runs(plan, configs)
         console.print(grid_table(plan, {run.name: run_state(run.dir, plan.steps) for run in plan.runs}))
         console.print("dry run: nothing was written or launched", highlight=False)
         return
-    pool = get_launcher(launcher, jobs)
-    with exclusive_lock(plan.sweep_dir / LOCK, f"the sweep in {plan.sweep_dir}"):
-        check_existing_runs(plan, configs)
-        write_sweep_files(plan, configs)
-        failures = launch_sweep(plan, pool, jobs)
+    on_this_machine = launcher == "local" or (launcher == "slurm" and slurm_cluster == "local")
+    parallel = jobs if jobs is not None else (1 if on_this_machine else len(plan.runs))
+    pool = get_launcher(launcher, parallel, options)
+    try:
+        with exclusive_lock(plan.sweep_dir / LOCK, f"the sweep in {plan.sweep_dir}"):
+            check_existing_runs(plan, configs)
+            write_sweep_files(plan, configs, launch_record(launcher, parallel, max_retries, options))
+            failures = launch_sweep(plan, pool, parallel, max_retries)
+    finally:
+        close_launcher(pool)
     print_report(plan.sweep_dir)
     for name, why, log in failures:
         console.print(f"[red]failed[/] {name} ({why}); log: {log}  {_log_tail(log)}", highlight=False, soft_wrap=True)
@@ -265,39 +332,64 @@ def ablate(
         raise typer.Exit(1)
 
 
-def launch_sweep(plan: SweepPlan, pool: Launcher, jobs: int) -> list[tuple[str, str, Path]]:
-    """Launch every run that is not finished, with a live table; returns (run, why, log) of each
-    run that failed or ended without finishing. Ctrl-C stops the runs (resumable) and re-raises."""
+def launch_record(launcher: str, jobs: int, max_retries: int, options: LauncherOptions) -> dict[str, Any]:
+    """How this invocation launches the runs, for ``sweep.yaml`` (options left unset are omitted)."""
+    record: dict[str, Any] = {"launcher": launcher, "jobs": jobs, "max_retries": max_retries}
+    for name in ("address", "resources", "slurm_partition", "slurm_time_min", "slurm_options", "slurm_setup",
+                 "slurm_cluster"):
+        value = getattr(options, name)
+        if value:
+            record[name] = list(value) if isinstance(value, tuple) else value
+    return record
+
+
+def finished_check(plan: SweepPlan) -> Callable[[JobStatus], str | None]:
+    """A job that exited 0 is a success only if its run reached the sweep's steps (else: why not)."""
+    runs = {run.name: run for run in plan.runs}
+
+    def check(status: JobStatus) -> str | None:
+        run = runs[status.job.name]
+        state = run_state(run.dir, run.steps)
+        if state.status == "finished":
+            return None
+        return f"exited 0 but did not finish: status {state.recorded_status!r} at step {state.last_step}"
+
+    return check
+
+
+def launch_sweep(plan: SweepPlan, pool: Launcher, jobs: int, max_retries: int = 0) -> list[tuple[str, str, Path]]:
+    """Launch every run that is not finished, with a live table, retrying failed runs up to
+    ``max_retries`` times; returns (run, why, log) of each run that failed or ended without
+    finishing. Ctrl-C stops the runs (resumable) and re-raises."""
     states = {run.name: run_state(run.dir, plan.steps) for run in plan.runs}
     pending = [run for run in plan.runs if states[run.name].status != "finished"]
+    retries = f", up to {max_retries} {'retry' if max_retries == 1 else 'retries'} each" if max_retries else ""
     console.print(
         f"sweep [bold]{plan.sweep_dir}[/]: {len(plan.runs)} runs, {len(plan.runs) - len(pending)} finished, "
         f"{sum(states[r.name].status == 'unfinished' for r in pending)} to resume, "
-        f"{sum(states[r.name].status == 'new' for r in pending)} new; {jobs} at a time ({pool.name}); "
+        f"{sum(states[r.name].status == 'new' for r in pending)} new; {jobs} at a time ({pool.name}{retries}); "
         f"manifest {plan.manifest_path}", highlight=False, soft_wrap=True,
     )
     if not pending:
         return []
-    progress = SweepProgress(plan, states)
+    progress = SweepProgress(plan, states, attempts=max_retries + 1)
+
+    def on_retry(failed: Sequence[JobStatus], attempt: int) -> None:
+        for status in failed:
+            console.print(f"[yellow]retrying[/] {status.job.name} (try {attempt}/{max_retries + 1}) after: "
+                          f"{status.reason}; log: {status.job.log_path}", highlight=False, soft_wrap=True)
+
     try:
         try:
             with Live(get_renderable=progress.render, console=console, refresh_per_second=1, transient=False):
-                statuses = pool.run([run.job() for run in pending], on_update=progress.update)
+                statuses = run_with_retries(pool, [run.job() for run in pending], max_retries=max_retries,
+                                            on_update=progress.update, check=finished_check(plan), on_retry=on_retry)
         finally:
             if not console.is_terminal:
                 console.print()  # off a terminal, the live table's one render ends without a newline
     except KeyboardInterrupt:
         console.print("sweep stopped; re-run the same command to resume it", highlight=False)
         raise
-    failures = []
     by_name = {run.name: run for run in pending}
-    for status in statuses:
-        run = by_name[status.job.name]
-        if status.state is not JobState.DONE:
-            failures.append((run.name, status.error or f"exit code {status.returncode}", run.log_path))
-            continue
-        state = run_state(run.dir, run.steps)
-        if state.status != "finished":
-            why = f"exited 0 but did not finish: status {state.recorded_status!r} at step {state.last_step}"
-            failures.append((run.name, why, run.log_path))
-    return failures
+    return [(status.job.name, status.reason, by_name[status.job.name].log_path)
+            for status in statuses if status.state is not JobState.DONE]
