@@ -21,16 +21,20 @@ world_model:
   c_hidden: 64
   cnn_depth: 8
   mlp_units: 128
+  lr: 3.0e-4                # higher than DreamerV3's 1e-4: tiny networks, few updates
 agent:
   mlp_units: 128
+  actor_lr: 1.0e-4
+  critic_lr: 1.0e-4
 train:
-  steps: 12000
-  batch_size: 8
-  batch_length: 32
-  train_ratio: 64
-  prefill: 2000
+  steps: 6000
+  batch_size: 16
+  batch_length: 16
+  train_ratio: 64           # 0.25 updates per agent step
+  prefill: 1000
   replay_capacity: 100000
-  eval_every: 6000
+  eval_every: 3000
   eval_episodes: 2
-  checkpoint_every: 2000
-  log_every: 1000
+  checkpoint_every: 1000
+  log_every: 500
+  threads: 1                # tiny networks: one thread beats two (no OpenMP barriers per small op)

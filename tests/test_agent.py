@@ -129,11 +129,11 @@ def test_behavior_gradients_never_reach_the_world_model():
 
 
 def test_world_model_loss_decreases_on_a_fixed_batch():
-    agent = make_agent(cfg=AgentConfig(mlp_units=16, mlp_layers=1), lr=3e-3)
+    agent = make_agent(cfg=AgentConfig(mlp_units=16, mlp_layers=1), lr=1e-3)
     batch = make_batch()
     ramp = torch.linspace(0, 255, OBS[0]).to(torch.uint8)
     batch["image"] = ramp.view(1, 1, -1, 1, 1).expand(B, T, *OBS).contiguous()  # a simple, learnable scene
-    losses = [agent.train_world_model(batch)[0]["wm/loss"] for _ in range(100)]
+    losses = [agent.train_world_model(batch)[0]["wm/loss"] for _ in range(200)]
     assert sum(losses[-10:]) / 10 < 0.5 * sum(losses[:10]) / 10
 
 
@@ -149,7 +149,7 @@ def test_nonfinite_loss_skips_the_update_and_names_the_loss():
     assert same(wm_params, snapshot(agent.world_model))
     after = agent.wm_optimizer.state_dict()["state"]
     assert all(same(wm_opt[k], [t for t in v.values() if torch.is_tensor(t)]) for k, v in after.items())
-    assert agent.counters["skipped_updates"] == 1
+    assert agent.counters["wm_skipped"] == 1 and agent.counters["behavior_skipped"] == 0
     # a healthy batch afterwards trains normally again
     assert agent.train_step(make_batch(seed=2))["skipped_update"] == 0.0
 

@@ -134,11 +134,6 @@ def test_only_the_selected_distractor_plugin_is_imported(after_load_config):
         assert f"csdream_cli.distractors.{plugin}" not in after_load_config
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="src/csdream_cli/world_models/__init__.py imports .rssm (and .csrssm) eagerly, so selecting csrssm "
-    "imports rssm; it must import its plugin modules lazily (PEP 562 __getattr__)",
-)
 def test_only_the_selected_world_model_plugin_is_imported(after_load_config):
     assert "csdream_cli.world_models.csrssm" in after_load_config
     assert "csdream_cli.world_models.rssm" not in after_load_config

@@ -105,7 +105,14 @@ class Agent:
         self.wm_optimizer = _adam(world_model.parameters(), wm_cfg.lr, wm_cfg.eps)
         self.actor_optimizer = _adam(self.actor.parameters(), cfg.actor_lr, cfg.ac_eps)
         self.critic_optimizer = _adam(self.critic.parameters(), cfg.critic_lr, cfg.ac_eps)
-        self.counters = {"wm_updates": 0, "behavior_updates": 0, "slow_critic_updates": 0, "skipped_updates": 0}
+        #: optimiser phases done / skipped for non-finite values, and slow-critic EMA calls
+        self.counters = {
+            "wm_updates": 0,
+            "wm_skipped": 0,
+            "behavior_updates": 0,
+            "behavior_skipped": 0,
+            "slow_critic_updates": 0,
+        }
 
     # ------------------------------------------------------------------ helpers
 
@@ -153,10 +160,7 @@ class Agent:
             params = [p for p in wm.parameters() if p.requires_grad]
             grad_metrics, bad = self._step("wm", loss, self.wm_optimizer, params, wm.config.grad_clip)
             metrics.update(grad_metrics)
-        if bad is None:
-            self.counters["wm_updates"] += 1
-        else:
-            self.counters["skipped_updates"] += 1
+        self.counters["wm_updates" if bad is None else "wm_skipped"] += 1
         start = {k: v.reshape(-1, *v.shape[2:]) for k, v in post.items()}
         start["is_terminal"] = batch["is_terminal"].reshape(-1)
         return self._finish(metrics, bad), start
@@ -185,10 +189,7 @@ class Agent:
             bad = bad or step_bad
         update_slow_critic(self.slow_critic, self.critic, self.counters["slow_critic_updates"], cfg)
         self.counters["slow_critic_updates"] += 1
-        if bad is None:
-            self.counters["behavior_updates"] += 1
-        else:
-            self.counters["skipped_updates"] += 1
+        self.counters["behavior_updates" if bad is None else "behavior_skipped"] += 1
         return self._finish(metrics, bad)
 
     def train_step(self, batch: Batch) -> Metrics:

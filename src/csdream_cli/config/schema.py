@@ -32,6 +32,9 @@ class TrainConfig(PluginConfig):
     checkpoint_every: int = Field(10_000, ge=1, description="environment steps between checkpoints")
     keep_checkpoints: int = Field(3, ge=1, description="newest checkpoints kept on disk")
     log_every: int = Field(1_000, ge=1, description="environment steps between metric log lines")
+    threads: int | None = Field(
+        None, ge=1, description="torch CPU threads (null: torch's default, one per core); 1 is fastest for tiny networks"
+    )
     max_bad_updates: int = Field(
         10, ge=1, description="consecutive non-finite updates after which training stops"
     )

@@ -112,6 +112,8 @@ class Trainer:
         self.console = console or Console()
         self.train_cfg = cfg.train
         random.seed(cfg.seed)
+        if cfg.train.threads:
+            torch.set_num_threads(cfg.train.threads)
         torch.manual_seed(cfg.seed)
         self.env = make_simulator(cfg, seed=cfg.seed, split="train")
         try:

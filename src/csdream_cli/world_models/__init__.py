@@ -1,23 +1,24 @@
 """World models: DreamerV3's RSSM (``rssm``) and the Collider-structure RSSM (``csrssm``).
 
 The interface every world model implements is documented in :mod:`.base`; the plugins are found
-through the ``csdream.world_models`` entry points (``rssm:PLUGIN``, ``csrssm:PLUGIN``).
+through the ``csdream.world_models`` entry points (``rssm:PLUGIN``, ``csrssm:PLUGIN``). The plugin
+modules are imported lazily (PEP 562), so selecting one world model never imports the other.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 from .base import Batch, WorldModel, WorldModelConfig, action_spec
 from .branch import LatentBranch, State
-from .csrssm import CsRSSMConfig, CsRSSMWorldModel
-from .rssm import RSSMConfig, RSSMWorldModel
 
-__all__ = [
-    "Batch",
-    "CsRSSMConfig",
-    "CsRSSMWorldModel",
-    "LatentBranch",
-    "RSSMConfig",
-    "RSSMWorldModel",
-    "State",
-    "WorldModel",
-    "WorldModelConfig",
-    "action_spec",
-]
+_LAZY = {"CsRSSMConfig": "csrssm", "CsRSSMWorldModel": "csrssm", "RSSMConfig": "rssm", "RSSMWorldModel": "rssm"}
+
+__all__ = ["Batch", "LatentBranch", "State", "WorldModel", "WorldModelConfig", "action_spec", *_LAZY]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

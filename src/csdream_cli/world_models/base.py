@@ -69,7 +69,7 @@ from torch import Tensor, nn
 
 from ..config.base import PluginConfig
 from ..errors import ConfigError
-from .blocks import ConvDecoder, ConvEncoder, check_image_shape
+from .blocks import ConvDecoder, ConvEncoder, check_image_shape, to_compute_dtype
 from .branch import LatentBranch, State
 from .distributions import Bernoulli, TwoHot, categorical_entropy
 from .heads import BernoulliHead, TwoHotHead
@@ -170,8 +170,8 @@ class WorldModel(nn.Module, abc.ABC):
     # ----------------------------------------------------------------- shared parts
 
     def policy_features(self, state: State) -> Tensor:
-        """``[h^s, flatten(s)]`` (v1 input order ``[deter, stoch]``)."""
-        return torch.cat([state["deter"], state["stoch"].flatten(-2).to(state["deter"].dtype)], -1)
+        """``[h^s, flatten(s)]`` (v1 input order ``[deter, stoch]``), in the autocast dtype if any."""
+        return to_compute_dtype(torch.cat([state["deter"], state["stoch"].flatten(-2)], -1))
 
     def encode(self, image: Tensor) -> Tensor:
         """CNN embedding of uint8 images ``[..., H, W, C]`` in one pass -> ``[..., E]``."""

@@ -64,6 +64,18 @@ def output_linear(in_features: int, out_features: int, outscale: float = 1.0) ->
     return layer
 
 
+def to_compute_dtype(x: Tensor) -> Tensor:
+    """``x`` in the autocast dtype when autocast is active on its device, else unchanged.
+
+    Features read by several layers are cast once here instead of once per layer (autocast
+    would cast the very same values at every Linear).
+    """
+    device_type = x.device.type
+    if torch.is_autocast_enabled(device_type):
+        return x.to(torch.get_autocast_dtype(device_type))
+    return x
+
+
 # ---------------------------------------------------------------------------------------------
 # Dense blocks
 # ---------------------------------------------------------------------------------------------

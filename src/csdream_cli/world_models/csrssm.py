@@ -28,7 +28,7 @@ from torch import Tensor, nn
 
 from ..registry import Plugin
 from .base import Batch, WorldModel, WorldModelConfig
-from .blocks import output_linear
+from .blocks import output_linear, to_compute_dtype
 from .branch import LatentBranch, State, clip_action, expand_state, reset_where_first, stack_states, time_major
 from .distributions import categorical_entropy, categorical_kl, kl_balance, unimix_logits
 
@@ -196,7 +196,7 @@ class CsRSSMWorldModel(WorldModel):
 
     def task_irrelevant_features(self, state: State) -> Tensor:
         """``[h^c, flatten(c)]``."""
-        return torch.cat([state["c_deter"], state["c_stoch"].flatten(-2).to(state["c_deter"].dtype)], -1)
+        return to_compute_dtype(torch.cat([state["c_deter"], state["c_stoch"].flatten(-2)], -1))
 
     def decoder_features(self, state: State, zero_s: bool = False, zero_c: bool = False) -> Tensor:
         """``[h^s, s, h^c, c]`` for ``p(o_t | h^s, s, h^c, c)`` (Eq. 3); ``zero_s``/``zero_c``
