@@ -44,6 +44,32 @@ def matmul_gflops(precision: str, device: torch.device, size: int = 2048, iters:
     return 2 * size**3 / statistics.median(times) / 1e9
 
 
+class _GlobalOnly:
+    """Stands in for FlopCounterMode's module tracker: every FLOP counts towards "Global" only.
+
+    The tracker's module hooks assert on outputs of modules whose parameters are frozen
+    (``requires_grad_(False)`` during the behaviour update), so per-module attribution is skipped.
+    """
+
+    parents = {"Global"}
+    is_bw = False
+
+    def __enter__(self) -> _GlobalOnly:
+        return self
+
+    def __exit__(self, *args: Any) -> None:
+        return None
+
+
+def flop_counter() -> Any:
+    """A ``torch.utils.flop_counter.FlopCounterMode`` counting the total FLOPs of what runs inside."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    counter.mod_tracker = _GlobalOnly()
+    return counter
+
+
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
@@ -72,6 +98,16 @@ def random_batch(cfg: Any, obs_shape: tuple[int, ...], action_dim: int, discrete
             for k, v in batch.items()}
 
 
+def parameter_counts(agent: Any) -> dict[str, int]:
+    """Parameters per world-model component, actor and critic (the slow critic mirrors the critic)."""
+    counts = {f"world_model.{name}": sum(p.numel() for p in child.parameters())
+              for name, child in agent.world_model.named_children()}
+    counts["world_model (total)"] = sum(p.numel() for p in agent.world_model.parameters())
+    counts["actor"] = sum(p.numel() for p in agent.actor.parameters())
+    counts["critic"] = sum(p.numel() for p in agent.critic.parameters())
+    return counts
+
+
 def _stats(times: list[float]) -> dict[str, float]:
     return {"median_s": statistics.median(times), "min_s": min(times), "max_s": max(times)}
 
@@ -93,7 +129,6 @@ def run_benchmark(
     world_model: str | None = "csrssm",
     precision: str = "fp32",
     device: str = "cpu",
-    compile: bool = False,
     iters: int = 3,
     warmup: int = 1,
     overrides: list[str] | None = None,
@@ -103,8 +138,6 @@ def run_benchmark(
 ) -> dict[str, Any]:
     """Measure everything ``csdream bench`` prints; returns it as one dict."""
     from gymnasium.spaces import Box, Discrete
-    from torch.utils.flop_counter import FlopCounterMode
-
     from .simulators import make as make_simulator
     from .training.build import build_agent
     from .training.device import resolve_device
@@ -115,8 +148,6 @@ def run_benchmark(
         torch.set_num_threads(threads)
     torch_device = resolve_device(device)
     overrides = list(overrides or [])
-    if compile:
-        overrides.append("agent.compile=true")
     cfg = bench_config(preset, world_model, precision, overrides)
     env = make_simulator(cfg, seed=0, split="train")
     obs_shape, space = tuple(env.observation_space.shape), env.action_space
@@ -125,10 +156,10 @@ def run_benchmark(
     batch = random_batch(cfg, obs_shape, adim, discrete, torch_device)
     result: dict[str, Any] = {
         "preset": preset, "world_model": cfg.world_model.name, "variant": getattr(cfg.world_model.params, "variant", ""),
-        "precision": precision, "device": str(torch_device), "compile": compile, "threads": torch.get_num_threads(),
+        "precision": precision, "device": str(torch_device), "threads": torch.get_num_threads(),
         "batch": [cfg.train.batch_size, cfg.train.batch_length, *obs_shape], "iters": iters, "warmup": warmup,
     }
-    result["parameters"] = agent.parameter_counts()
+    result["parameters"] = parameter_counts(agent)
     log(f"benchmarking {cfg.world_model.name} ({result['variant']}) {precision} on {torch_device}, "
         f"batch {cfg.train.batch_size}x{cfg.train.batch_length}, {torch.get_num_threads()} threads")
     wm_times, beh_times, step_times = [], [], []
@@ -151,7 +182,7 @@ def run_benchmark(
     result["behavior_update"] = _stats(beh_times)
     result["train_step"] = _stats(step_times)
     # FLOPs of one step, counted on the eager modules (the counter sees every matmul and conv).
-    counter = FlopCounterMode(display=False)
+    counter = flop_counter()
     with counter:
         _, start = agent.train_world_model(batch)
         wm_flops = counter.get_total_flops()

@@ -16,7 +16,6 @@ def bench(
     world_model: str = typer.Option("csrssm", "--world-model", help="csrssm | rssm"),
     precision: str = typer.Option("fp32", "--precision", help="fp32 | bf16 (autocast where safe)"),
     device: str = typer.Option("cpu", "--device", help="auto | cpu | cuda"),
-    compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the networks"),
     iters: int = typer.Option(3, "--iters", min=1, help="timed train steps"),
     warmup: int = typer.Option(1, "--warmup", min=0, help="untimed train steps first"),
     env_steps: int = typer.Option(200, "--env-steps", min=0, help="random-policy agent steps to time the simulator (0: skip)"),
@@ -31,7 +30,7 @@ def bench(
         raise ConfigError(f"--world-model '{world_model}' is not csrssm or rssm")
     if precision not in ("fp32", "bf16"):
         raise ConfigError(f"--precision '{precision}' is not fp32 or bf16")
-    result = run_benchmark(preset, world_model, precision, device, compile, iters, warmup, overrides, env_steps,
+    result = run_benchmark(preset, world_model, precision, device, iters, warmup, overrides, env_steps,
                            threads, log=lambda msg: console.print(msg, highlight=False))
     render(result, console)
     if as_json:

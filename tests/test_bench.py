@@ -1,0 +1,26 @@
+"""The benchmark prints every figure on a tiny preset (a smoke test, not a timing test)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+TINY = str(Path(__file__).parent / "fixtures" / "tiny.yaml")
+
+
+def test_bench_prints_every_figure_and_a_json_line():
+    proc = subprocess.run(["csdream", "bench", "--preset", TINY, "--iters", "1", "--warmup", "1", "--env-steps", "20",
+                           "--json"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    for key in ("world_model_update", "behavior_update", "train_step"):
+        assert {"median_s", "min_s", "max_s"} <= set(result[key]) and result[key]["median_s"] > 0
+    assert result["flops"]["total"] == result["flops"]["world_model"] + result["flops"]["behavior"] > 0
+    assert result["achieved_gflops"] > 0 and result["matmul_gflops"] > 0 and 0 < result["efficiency"]
+    assert result["peak_rss_gb"] > 0 and result["replay_sample_s"] > 0 and result["env_agent_steps_per_s"] > 0
+    assert result["env_steps_per_hour"] > 0 and 0 <= result["time_outside_updates"] <= 1
+    assert result["parameters"]["world_model (total)"] > 0 and result["parameters"]["actor"] > 0
+    for label in ("train step", "FLOPs per step", "matmul GFLOP/s", "step efficiency", "peak RSS",
+                  "environment agent steps/s", "env steps per hour"):
+        assert label in proc.stdout
