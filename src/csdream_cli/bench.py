@@ -234,6 +234,7 @@ def run_benchmark(
 
 def render(result: dict[str, Any], console) -> None:
     """Print the benchmark as rich tables."""
+    from rich.markup import escape
     from rich.table import Table
 
     table = Table(title=f"csdream bench: {result['world_model']} {result['precision']} on {result['device']}")
@@ -241,7 +242,7 @@ def render(result: dict[str, Any], console) -> None:
     table.add_column("value", justify="right")
     for key in ("world_model_update", "behavior_update", "train_step"):
         s = result[key]
-        table.add_row(f"{key.replace('_', ' ')} (median [min, max])", f"{s['median_s']:.3f} s [{s['min_s']:.3f}, {s['max_s']:.3f}]")
+        table.add_row(escape(f"{key.replace('_', ' ')} (median [min, max])"), f"{s['median_s']:.3f} s [{s['min_s']:.3f}, {s['max_s']:.3f}]")
     f = result["flops"]
     table.add_row("FLOPs per step (world model / behaviour / total)",
                   f"{f['world_model'] / 1e12:.3f} / {f['behavior'] / 1e12:.3f} / {f['total'] / 1e12:.3f} TFLOP")
