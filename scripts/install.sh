@@ -22,6 +22,7 @@ else
 fi
 
 PY=${PYTHON:-python3}
+export PIP_ROOT_USER_ACTION=ignore  # root in containers and CI: no warning per pip call
 # torch first and pinned, so that nothing pulls a different build.
 $PY -m pip install -q "torch==2.13.0"
 # --with-plugins (the test command): also the extras whose code the suite tests (Ray, Slurm via
