@@ -427,7 +427,7 @@ class Trainer:
                     }
                     logger.log(c.env_steps, row)
                     next_log += tc.log_every
-                    if not self.console.is_terminal and show_progress:
+                    if not (self.console.is_terminal and show_progress):  # a log line where no live bar shows
                         self.console.print(self._stats_text(row, c.env_steps, total), highlight=False)
                 if c.env_steps >= next_ckpt:
                     self.checkpoint()
