@@ -86,7 +86,6 @@ class Actor(nn.Module):
 
     def __init__(self, feature_size: int, action_size: int, discrete: bool, cfg: AgentConfig) -> None:
         super().__init__()
-        self.discrete = discrete
         self.min_std, self.max_std, self.unimix = cfg.actor_min_std, cfg.actor_max_std, cfg.actor_unimix
         self.trunk = MLP(feature_size, cfg.mlp_units, cfg.mlp_layers)
         self.out = output_linear(self.trunk.out_features, action_size, 1.0)

@@ -15,7 +15,18 @@ from .branch import LatentBranch, State
 
 _LAZY = {"CsRSSMConfig": "csrssm", "CsRSSMWorldModel": "csrssm", "RSSMConfig": "rssm", "RSSMWorldModel": "rssm"}
 
-__all__ = ["Batch", "LatentBranch", "State", "WorldModel", "WorldModelConfig", "action_spec", *_LAZY]
+__all__ = [
+    "Batch",
+    "CsRSSMConfig",
+    "CsRSSMWorldModel",
+    "LatentBranch",
+    "RSSMConfig",
+    "RSSMWorldModel",
+    "State",
+    "WorldModel",
+    "WorldModelConfig",
+    "action_spec",
+]
 
 
 def __getattr__(name: str) -> Any:
