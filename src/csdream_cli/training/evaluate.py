@@ -14,7 +14,10 @@ def to_env_action(action: np.ndarray, space: gym.Space) -> Any:
     """The agent's action vector (one-hot for discrete spaces) as the simulator expects it."""
     if isinstance(space, gym.spaces.Discrete):
         return int(np.argmax(action))
-    return action.astype(space.dtype or np.float32)
+    low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
+    if np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and not (np.all(low == -1) and np.all(high == 1)):
+        action = low + (np.clip(action, -1.0, 1.0) + 1.0) * 0.5 * (high - low)  # the agent acts in [-1, 1]
+    return np.asarray(action).astype(space.dtype or np.float32)
 
 
 def random_action(space: gym.Space, rng: np.random.Generator) -> np.ndarray:
