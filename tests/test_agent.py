@@ -241,3 +241,21 @@ def test_mismatched_action_space_is_a_config_error():
     wm = make_agent().world_model
     with pytest.raises(ConfigError, match="action space"):
         Agent(wm, AGENT, gymnasium.spaces.Discrete(2), "cpu")
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_a_compiled_agent_trains_like_the_eager_one_and_saves_the_same_keys():
+    eager = make_agent("csrssm")
+    compiled = make_agent("csrssm", cfg=AgentConfig(**{**AGENT.model_dump(), "compile": True}))
+    assert {"0.encoder", "0.decoder", "0.s_branch.gru", "0.c_branch.gru", "0.reward_head.trunk", "1.trunk",
+            "2.trunk"} <= set(compiled.compiled)
+    assert compiled.state_dict()["world_model"].keys() == eager.state_dict()["world_model"].keys()
+    batch = make_batch()
+    torch.manual_seed(1)
+    eager_metrics = eager.train_step(batch)
+    torch.manual_seed(1)
+    compiled_metrics = compiled.train_step(batch)
+    for key in ("wm/loss", "wm/image", "wm/reward", "actor/loss", "critic/loss"):
+        assert compiled_metrics[key] == pytest.approx(eager_metrics[key], rel=1e-3, abs=1e-4), key
+    for name, value in compiled.world_model.state_dict().items():  # the same update was applied
+        torch.testing.assert_close(value, eager.world_model.state_dict()[name], rtol=1e-3, atol=1e-5)

@@ -11,7 +11,7 @@ TINY = str(Path(__file__).parent / "fixtures" / "tiny.yaml")
 
 def test_bench_prints_every_figure_and_a_json_line():
     proc = subprocess.run(["csdream", "bench", "--preset", TINY, "--iters", "1", "--warmup", "1", "--env-steps", "20",
-                           "--json"], capture_output=True, text=True, timeout=300)
+                           "--replay-steps", "3000", "--json"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     for key in ("world_model_update", "behavior_update", "train_step"):
@@ -21,6 +21,11 @@ def test_bench_prints_every_figure_and_a_json_line():
     assert result["peak_rss_gb"] > 0 and result["replay_sample_s"] > 0 and result["env_agent_steps_per_s"] > 0
     assert result["env_steps_per_hour"] > 0 and 0 <= result["time_outside_updates"] <= 1
     assert result["parameters"]["world_model (total)"] > 0 and result["parameters"]["actor"] > 0
+    replay = result["replay"]
+    assert replay["steps"] == 3000 and replay["memmap"] is False and replay["frame_bytes"] == 16 * 16 * 3
+    # the filled ring holds the frames once: no copies beyond the frame and its few scalars
+    assert replay["frame_bytes"] * 0.8 < replay["resident_bytes_per_step"] < replay["frame_bytes"] * 2 + 4096
+    assert result["allocator"] in ("glibc, freed memory kept", "system default") and result["compile"] is False
     for label in ("train step", "FLOPs per step", "matmul GFLOP/s", "step efficiency", "peak RSS",
-                  "environment agent steps/s", "env steps per hour"):
+                  "environment agent steps/s", "env steps per hour", "replay of 3,000 steps", "allocator"):
         assert label in proc.stdout

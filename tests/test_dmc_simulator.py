@@ -188,6 +188,18 @@ def test_fast_rendering_is_several_times_faster_than_faithful():
     assert rates["fast"] > 2.5 * rates["faithful"], rates
 
 
+def test_the_static_task_list_is_the_installed_suite_and_validation_does_not_import_it():
+    from dm_control import suite
+
+    from csdream_cli.simulators.dmc import SUITE_TASKS
+
+    assert SUITE_TASKS == {f"{domain}-{name}" for domain, name in suite.ALL_TASKS}
+    code = ("import sys; from csdream_cli.simulators.dmc import DMCConfig; DMCConfig(task='walker-run'); "
+            "print('dm_control' in sys.modules)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.stdout.strip() == "False", proc.stderr
+
+
 def test_unknown_task_is_a_config_error_with_did_you_mean():
     with pytest.raises(ConfigError, match=r"simulator\.task: unknown dmc task 'walker-rnu' \(did you mean 'walker-run'\?\)"):
         build_simulator("dmc", {"task": "walker-rnu"})

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -78,3 +80,16 @@ def test_an_episode_must_start_with_is_first():
     replay = Replay(30, (4, 4, 3), 2)
     with pytest.raises(ValueError, match="is_first"):
         replay.add(np.zeros((4, 4, 3), np.uint8), np.zeros(2, np.float32), 0.0, False, False)
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads RssAnon from /proc")
+def test_an_empty_ring_costs_no_memory_until_frames_are_written():
+    from csdream_cli.bench import current_memory_gb
+
+    before = current_memory_gb()["anon"]
+    replay = Replay(200_000, (64, 64, 3), 6)  # 2.46 GB of frames reserved
+    reserved = current_memory_gb()["anon"] - before
+    assert replay.image.nbytes == 200_000 * 64 * 64 * 3 and reserved < 0.05
+    replay.image[:10_000] = 1  # 123 MB written
+    written = current_memory_gb()["anon"] - before
+    assert 0.10 < written < 0.20

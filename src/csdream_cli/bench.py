@@ -6,14 +6,23 @@ For a preset and world model it times one full train step on a random batch of t
 the same precision so the step's efficiency is a ratio to the hardware limit, and reports peak
 resident memory, parameter counts, environment and replay throughput, and the resulting
 environment steps per hour at the preset's train ratio.
+
+The data side (the simulator's throughput and a replay filled to ``--replay-steps``) runs first in
+a spawned child process, so the peak resident memory reported for the train step is that of a
+process holding only the agent, as a training process does besides its replay.
 """
 
 from __future__ import annotations
 
-import json
+import contextlib
+import multiprocessing
+import re
 import resource
 import statistics
+import tempfile
 import time
+from pathlib import Path
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -33,12 +42,12 @@ def matmul_gflops(precision: str, device: torch.device, size: int = 2048, iters:
     dtype = torch.bfloat16 if precision == "bf16" else torch.float32
     a = torch.randn(size, size, device=device, dtype=dtype)
     b = torch.randn(size, size, device=device, dtype=dtype)
-    a @ b
+    out = a @ b
     times = []
     for _ in range(iters):
         _sync(device)
         t0 = time.perf_counter()
-        a @ b
+        torch.matmul(a, b, out=out)
         _sync(device)
         times.append(time.perf_counter() - t0)
     return 2 * size**3 / statistics.median(times) / 1e9
@@ -70,6 +79,16 @@ def flop_counter() -> Any:
     return counter
 
 
+@contextlib.contextmanager
+def _eager(agent: Any) -> Iterator[None]:
+    """Run compiled modules eagerly inside (a FLOP counter sees no ATen ops in compiled kernels)."""
+    if not agent.cfg.compile:
+        yield
+        return
+    with torch.compiler.set_stance("force_eager"):
+        yield
+
+
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
@@ -93,9 +112,9 @@ def random_batch(cfg: Any, obs_shape: tuple[int, ...], action_dim: int, discrete
         "is_first": is_first,
         "is_terminal": np.zeros((b, t), bool),
     }
-    pin = device.type == "cuda"
-    return {k: (torch.from_numpy(v).pin_memory() if pin else torch.from_numpy(v)).to(device, non_blocking=pin)
-            for k, v in batch.items()}
+    from .training.device import batch_to_device
+
+    return batch_to_device(batch, device)
 
 
 def parameter_counts(agent: Any) -> dict[str, int]:
@@ -124,6 +143,105 @@ def bench_config(preset: str, world_model: str | None, precision: str | None, ov
     return validate(data, source=preset)
 
 
+def current_memory_gb() -> dict[str, float]:
+    """This process's resident memory now (Linux ``/proc/self/status``): total, anonymous and
+    file-backed (a memory-mapped replay is file-backed page cache), in GB."""
+    try:
+        status = Path("/proc/self/status").read_text()
+    except OSError:
+        return {"rss": peak_rss_gb(), "anon": float("nan"), "file": float("nan")}
+    def field(name: str) -> float:
+        match = re.search(rf"^{name}:\s+(\d+) kB", status, re.M)
+        return int(match.group(1)) / 1024**2 if match else float("nan")
+    return {"rss": field("VmRSS"), "anon": field("RssAnon"), "file": field("RssFile")}
+
+
+def replay_figures(steps: int, obs_shape: tuple[int, ...], action_dim: int, batch_size: int, batch_length: int,
+                   memmap: bool = False, episode_length: int = 1000, seed: int = 0) -> dict[str, Any]:
+    """Fill a replay of capacity ``steps`` completely and time batch sampling.
+
+    Returns the resident memory the full replay added (anonymous and file-backed), bytes per
+    stored step, its projection to 1M steps, fill time and the median sampling time per batch.
+    ``memmap`` keeps the frames in an on-disk memory map in a temporary folder (removed after).
+    """
+    from .training.replay import Replay
+
+    rng = np.random.default_rng(seed)
+    with tempfile.TemporaryDirectory(prefix="csdream-bench-replay-") as tmp:
+        episode = {
+            "image": rng.integers(0, 256, (episode_length, *obs_shape), dtype=np.uint8),
+            "action": np.zeros((episode_length, action_dim), np.float32),
+            "reward": np.zeros(episode_length, np.float32), "is_first": np.zeros(episode_length, bool),
+            "is_terminal": np.zeros(episode_length, bool),
+        }
+        before = current_memory_gb()
+        replay = Replay(steps, obs_shape, action_dim, memmap_path=Path(tmp) / "frames.npy" if memmap else None)
+        t0 = time.perf_counter()
+        while len(replay) < steps:
+            n = min(episode_length, steps - len(replay))
+            replay.add_episode({k: v[:n] for k, v in episode.items()})
+        fill_s = time.perf_counter() - t0
+        after = current_memory_gb()
+        times = []
+        for _ in range(20):
+            t0 = time.perf_counter()
+            replay.sample(batch_size, batch_length, rng)
+            times.append(time.perf_counter() - t0)
+        added = {k: after[k] - before[k] for k in after}
+        del replay
+    per_step = added["anon"] * 1024**3 / steps if memmap else added["rss"] * 1024**3 / steps
+    return {
+        "steps": steps, "memmap": memmap, "fill_s": fill_s, "sample_s": statistics.median(times),
+        "added_rss_gb": added["rss"], "added_anon_gb": added["anon"], "added_file_gb": added["file"],
+        "frame_bytes": int(np.prod(obs_shape)), "resident_bytes_per_step": per_step,
+        "projected_1m_steps_gb": per_step * 1e6 / 1024**3,
+    }
+
+
+def data_side(cfg_data: dict[str, Any], source: str, env_steps: int, replay_steps: int,
+              replay_memmap: bool) -> dict[str, Any]:
+    """The simulator's observation shape, action space and throughput, and the replay figures.
+
+    Runs in a spawned child of :func:`run_benchmark` (MuJoCo's GL context and a filled replay
+    stay out of the train-step process).
+    """
+    from gymnasium.spaces import Box
+
+    from .config import validate
+    from .simulators import make as make_simulator
+    from .training.evaluate import action_dim
+
+    cfg = validate(cfg_data, source=source)
+    env = make_simulator(cfg, seed=0, split="train")
+    try:
+        space = env.action_space
+        obs_shape = tuple(int(v) for v in env.observation_space.shape)
+        rate = None
+        if env_steps > 0:
+            rng = np.random.default_rng(0)
+            env.reset(seed=0)
+            t0 = time.perf_counter()
+            for _ in range(env_steps):
+                act = space.sample() if not isinstance(space, Box) else rng.uniform(-1, 1, space.shape).astype(np.float32)
+                _, _, term, trunc, _ = env.step(act)
+                if term or trunc:
+                    env.reset()
+            rate = env_steps / (time.perf_counter() - t0)
+    finally:
+        env.close()
+    replay = None
+    if replay_steps > 0:
+        replay = replay_figures(replay_steps, obs_shape, action_dim(space), cfg.train.batch_size,
+                                cfg.train.batch_length, memmap=replay_memmap)
+    return {"obs_shape": obs_shape, "action_space": space, "env_agent_steps_per_s": rate, "replay": replay}
+
+
+def _in_child(function: Any, *args: Any) -> Any:
+    """Run ``function(*args)`` in a spawned process (fork after rendering can hang) and return its result."""
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        return pool.apply(function, args)
+
+
 def run_benchmark(
     preset: str = "walker_run_clean",
     world_model: str | None = "csrssm",
@@ -135,35 +253,46 @@ def run_benchmark(
     env_steps: int = 200,
     threads: int | None = None,
     log=print,
+    compile: bool = False,
+    replay_steps: int = 100_000,
+    replay_memmap: bool = False,
 ) -> dict[str, Any]:
     """Measure everything ``csdream bench`` prints; returns it as one dict."""
-    from gymnasium.spaces import Box, Discrete
-    from .simulators import make as make_simulator
+    from gymnasium.spaces import Discrete
+
+    from .training.allocator import keep_freed_memory
     from .training.build import build_agent
     from .training.device import resolve_device
     from .training.evaluate import action_dim
-    from .training.replay import Replay
 
-    if threads:
-        torch.set_num_threads(threads)
-    torch_device = resolve_device(device)
     overrides = list(overrides or [])
+    if compile:
+        overrides.append("agent.compile=true")
     cfg = bench_config(preset, world_model, precision, overrides)
-    env = make_simulator(cfg, seed=0, split="train")
-    obs_shape, space = tuple(env.observation_space.shape), env.action_space
+    torch_device = resolve_device(device)
+    log(f"measuring the simulator and a replay of {replay_steps:,} steps in a child process")
+    data = _in_child(data_side, cfg.raw, preset, env_steps, replay_steps, replay_memmap)
+    if threads or cfg.train.threads:
+        torch.set_num_threads(threads or cfg.train.threads)
+    allocator = "glibc, freed memory kept" if cfg.train.keep_freed_memory and keep_freed_memory() else "system default"
+    obs_shape, space = data["obs_shape"], data["action_space"]
     adim, discrete = action_dim(space), isinstance(space, Discrete)
     agent = build_agent(cfg, obs_shape, space, torch_device)
     batch = random_batch(cfg, obs_shape, adim, discrete, torch_device)
     result: dict[str, Any] = {
         "preset": preset, "world_model": cfg.world_model.name, "variant": getattr(cfg.world_model.params, "variant", ""),
         "precision": precision, "device": str(torch_device), "threads": torch.get_num_threads(),
+        "compile": cfg.agent.compile, "allocator": allocator,
         "batch": [cfg.train.batch_size, cfg.train.batch_length, *obs_shape], "iters": iters, "warmup": warmup,
     }
     result["parameters"] = parameter_counts(agent)
     log(f"benchmarking {cfg.world_model.name} ({result['variant']}) {precision} on {torch_device}, "
-        f"batch {cfg.train.batch_size}x{cfg.train.batch_length}, {torch.get_num_threads()} threads")
-    wm_times, beh_times, step_times = [], [], []
+        f"batch {cfg.train.batch_size}x{cfg.train.batch_length}, {torch.get_num_threads()} threads, "
+        f"compile {'on' if cfg.agent.compile else 'off'}, allocator: {allocator}")
+    wm_times, beh_times, step_times, matmul_rates = [], [], [], []
     for i in range(warmup + iters):
+        if i >= warmup:  # the hardware limit measured next to each step: both see the same machine load
+            matmul_rates.append(matmul_gflops(precision, torch_device, iters=4))
         _sync(torch_device)
         t0 = time.perf_counter()
         _, start = agent.train_world_model(batch)
@@ -181,9 +310,12 @@ def run_benchmark(
     result["world_model_update"] = _stats(wm_times)
     result["behavior_update"] = _stats(beh_times)
     result["train_step"] = _stats(step_times)
+    result["peak_rss_gb"] = peak_rss_gb()
+    if torch_device.type == "cuda":
+        result["peak_gpu_memory_gb"] = torch.cuda.max_memory_allocated(torch_device) / 1024**3
     # FLOPs of one step, counted on the eager modules (the counter sees every matmul and conv).
     counter = flop_counter()
-    with counter:
+    with counter, _eager(agent):
         _, start = agent.train_world_model(batch)
         wm_flops = counter.get_total_flops()
         agent.train_behavior(start)
@@ -191,44 +323,24 @@ def run_benchmark(
     result["flops"] = {"world_model": wm_flops, "behavior": total_flops - wm_flops, "total": total_flops}
     step_s = result["train_step"]["median_s"]
     result["achieved_gflops"] = total_flops / step_s / 1e9
-    result["matmul_gflops"] = matmul_gflops(precision, torch_device)
-    result["efficiency"] = result["achieved_gflops"] / result["matmul_gflops"]
-    # Replay sampling: a buffer of random frames, batches as training draws them.
-    replay = Replay(20_000, obs_shape, adim)
-    frame = np.zeros(obs_shape, np.uint8)
-    for t in range(5_000):
-        replay.add(frame, np.zeros(adim, np.float32), 0.0, t % 500 == 0, False)
-    rng = np.random.default_rng(0)
-    times = []
-    for _ in range(10):
-        t0 = time.perf_counter()
-        replay.sample(cfg.train.batch_size, cfg.train.batch_length, rng)
-        times.append(time.perf_counter() - t0)
-    result["replay_sample_s"] = statistics.median(times)
-    # Environment throughput with the preset's simulator and distractor, random actions.
-    env_rate = None
-    if env_steps > 0:
-        env.reset(seed=0)
-        t0 = time.perf_counter()
-        for _ in range(env_steps):
-            act = space.sample() if not isinstance(space, Box) else rng.uniform(-1, 1, space.shape).astype(np.float32)
-            _, _, term, trunc, _ = env.step(act)
-            if term or trunc:
-                env.reset()
-        env_rate = env_steps / (time.perf_counter() - t0)
-    env.close()
+    result["matmul_gflops"] = statistics.median(matmul_rates)
+    # per timed step: its achieved rate over the matmul rate measured just before it; the median
+    result["efficiency"] = statistics.median(
+        total_flops / t / 1e9 / rate for t, rate in zip(step_times, matmul_rates)
+    )
+    replay = data["replay"]
+    result["replay"] = replay
+    result["replay_sample_s"] = replay["sample_s"] if replay else None
+    env_rate = data["env_agent_steps_per_s"]
     result["env_agent_steps_per_s"] = env_rate
     updates_per_agent_step = cfg.train.train_ratio / (cfg.train.batch_size * cfg.train.batch_length)
-    seconds_per_agent_step = updates_per_agent_step * (step_s + result["replay_sample_s"])
+    seconds_per_agent_step = updates_per_agent_step * (step_s + (result["replay_sample_s"] or 0.0))
     if env_rate:
         seconds_per_agent_step += 1.0 / env_rate
     repeat = int(getattr(cfg.simulator.params, "action_repeat", 1))
     result["train_ratio"] = cfg.train.train_ratio
     result["env_steps_per_hour"] = 3600.0 / seconds_per_agent_step * repeat
     result["time_outside_updates"] = 1.0 - updates_per_agent_step * step_s / seconds_per_agent_step
-    result["peak_rss_gb"] = peak_rss_gb()
-    if torch_device.type == "cuda":
-        result["peak_gpu_memory_gb"] = torch.cuda.max_memory_allocated(torch_device) / 1024**3
     return result
 
 
@@ -237,7 +349,8 @@ def render(result: dict[str, Any], console) -> None:
     from rich.markup import escape
     from rich.table import Table
 
-    table = Table(title=f"csdream bench: {result['world_model']} {result['precision']} on {result['device']}")
+    compiled = ", compiled" if result.get("compile") else ""
+    table = Table(title=f"csdream bench: {result['world_model']} {result['precision']} on {result['device']}{compiled}")
     table.add_column("figure")
     table.add_column("value", justify="right")
     for key in ("world_model_update", "behavior_update", "train_step"):
@@ -247,12 +360,23 @@ def render(result: dict[str, Any], console) -> None:
     table.add_row("FLOPs per step (world model / behaviour / total)",
                   f"{f['world_model'] / 1e12:.3f} / {f['behavior'] / 1e12:.3f} / {f['total'] / 1e12:.3f} TFLOP")
     table.add_row("achieved GFLOP/s", f"{result['achieved_gflops']:.1f}")
-    table.add_row(f"matmul GFLOP/s ({result['precision']}, this machine)", f"{result['matmul_gflops']:.1f}")
-    table.add_row("step efficiency (achieved / matmul)", f"{result['efficiency']:.1%}")
-    table.add_row("peak RSS", f"{result['peak_rss_gb']:.2f} GB")
+    table.add_row(f"matmul GFLOP/s ({result['precision']}, this machine; median, next to each step)",
+                  f"{result['matmul_gflops']:.1f}")
+    table.add_row("step efficiency (achieved / matmul; median over steps)", f"{result['efficiency']:.1%}")
+    table.add_row("peak RSS (train-step process)", f"{result['peak_rss_gb']:.2f} GB")
+    table.add_row("allocator", result["allocator"])
     if "peak_gpu_memory_gb" in result:
         table.add_row("peak GPU memory", f"{result['peak_gpu_memory_gb']:.2f} GB")
-    table.add_row("replay sample per batch", f"{result['replay_sample_s'] * 1e3:.2f} ms")
+    replay = result.get("replay")
+    if replay:
+        table.add_row("replay sample per batch", f"{replay['sample_s'] * 1e3:.2f} ms")
+        kind = "memory-mapped file" if replay["memmap"] else "RAM"
+        added = (f"{replay['added_anon_gb']:.2f} GB anonymous + {replay['added_file_gb']:.2f} GB file pages"
+                 if replay["memmap"] else f"{replay['added_rss_gb']:.2f} GB")
+        table.add_row(f"replay of {replay['steps']:,} steps ({kind}): resident", added)
+        table.add_row("replay resident bytes per step (frame bytes) -> 1M steps",
+                      f"{replay['resident_bytes_per_step']:,.0f} ({replay['frame_bytes']:,}) -> "
+                      f"{replay['projected_1m_steps_gb']:.2f} GB")
     rate = result["env_agent_steps_per_s"]
     table.add_row("environment agent steps/s", "-" if rate is None else f"{rate:.1f}")
     table.add_row(f"env steps per hour at train ratio {result['train_ratio']:g}", f"{result['env_steps_per_hour']:,.0f}")

@@ -105,6 +105,12 @@ class Agent:
         self.wm_optimizer = _adam(world_model.parameters(), wm_cfg.lr, wm_cfg.eps)
         self.actor_optimizer = _adam(self.actor.parameters(), cfg.actor_lr, cfg.ac_eps)
         self.critic_optimizer = _adam(self.critic.parameters(), cfg.critic_lr, cfg.ac_eps)
+        #: qualified names of the modules compiled by ``agent.compile`` (see :mod:`.compile`)
+        self.compiled: list[str] = []
+        if cfg.compile:
+            from .compile import compile_networks
+
+            self.compiled = compile_networks(self.world_model, self.actor, self.critic, self.slow_critic)
         #: optimiser phases done / skipped for non-finite values, and slow-critic EMA calls
         self.counters = {
             "wm_updates": 0,

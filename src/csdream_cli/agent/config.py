@@ -43,6 +43,12 @@ class AgentConfig(PluginConfig):
         "fp32", description="bf16 autocasts the networks' matmuls/convs; distributions, KLs and returns stay fp32"
     )
 
+    compile: bool = Field(
+        False,
+        description="torch.compile the per-step networks (GRU cells, MLPs, heads, encoder/decoder); "
+        "the first updates are slower while they compile",
+    )
+
     @model_validator(mode="after")
     def _ordered_ranges(self) -> AgentConfig:
         if self.actor_min_std >= self.actor_max_std:

@@ -19,7 +19,11 @@ def bench(
     iters: int = typer.Option(3, "--iters", min=1, help="timed train steps"),
     warmup: int = typer.Option(1, "--warmup", min=0, help="untimed train steps first"),
     env_steps: int = typer.Option(200, "--env-steps", min=0, help="random-policy agent steps to time the simulator (0: skip)"),
-    threads: int = typer.Option(None, "--threads", help="torch threads (default: torch's choice)"),
+    threads: int = typer.Option(None, "--threads", help="torch threads (default: the preset's train.threads, else torch's choice)"),
+    compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the networks (agent.compile)"),
+    replay_steps: int = typer.Option(100_000, "--replay-steps", min=0,
+                                     help="fill a replay of this many steps and report its memory (0: skip; 1000000 for the full size)"),
+    replay_memmap: bool = typer.Option(False, "--replay-memmap", help="measure the on-disk memory-mapped replay (train.replay_memmap)"),
     overrides: list[str] = set_option(),
     as_json: bool = typer.Option(False, "--json", help="also print everything as one JSON line"),
 ) -> None:
@@ -31,7 +35,8 @@ def bench(
     if precision not in ("fp32", "bf16"):
         raise ConfigError(f"--precision '{precision}' is not fp32 or bf16")
     result = run_benchmark(preset, world_model, precision, device, iters, warmup, overrides, env_steps,
-                           threads, log=lambda msg: console.print(msg, highlight=False))
+                           threads, log=lambda msg: console.print(msg, highlight=False), compile=compile,
+                           replay_steps=replay_steps, replay_memmap=replay_memmap)
     render(result, console)
     if as_json:
         typer.echo(json.dumps(result))

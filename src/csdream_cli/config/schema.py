@@ -35,6 +35,11 @@ class TrainConfig(PluginConfig):
     threads: int | None = Field(
         None, ge=1, description="torch CPU threads (null: torch's default, one per core); 1 is fastest for tiny networks"
     )
+    keep_freed_memory: bool = Field(
+        True,
+        description="let glibc keep freed memory for reuse instead of returning and re-faulting it each update "
+        "(faster train steps on Linux; the process keeps its peak memory)",
+    )
     max_bad_updates: int = Field(
         10, ge=1, description="consecutive non-finite updates after which training stops"
     )

@@ -58,13 +58,28 @@ class DMCConfig(PluginConfig):
     @field_validator("task")
     @classmethod
     def _known_task(cls, task: str) -> str:
+        if task in SUITE_TASKS:  # validated without importing dm_control (~110 MB, ~1.5 s)
+            return task
         from .gl import import_suite  # noqa: PLC0415
 
-        suite, _ = import_suite(None)
+        suite, _ = import_suite(None)  # a task added by a newer dm_control
         names = [f"{domain}-{name}" for domain, name in suite.ALL_TASKS]
         if task not in names:
             raise ValueError(unknown_name("dmc task", task, names))
         return task
+
+
+#: ``suite.ALL_TASKS`` of dm_control 1.0 as ``domain-task`` (a test checks it against the installed suite).
+SUITE_TASKS: frozenset[str] = frozenset(
+    """acrobot-swingup acrobot-swingup_sparse ball_in_cup-catch cartpole-balance cartpole-balance_sparse
+    cartpole-swingup cartpole-swingup_sparse cartpole-three_poles cartpole-two_poles cheetah-run dog-fetch
+    dog-run dog-stand dog-trot dog-walk finger-spin finger-turn_easy finger-turn_hard fish-swim fish-upright
+    hopper-hop hopper-stand humanoid-run humanoid-run_pure_state humanoid-stand humanoid-walk humanoid_CMU-run
+    humanoid_CMU-stand humanoid_CMU-walk lqr-lqr_2_1 lqr-lqr_6_2 manipulator-bring_ball manipulator-bring_peg
+    manipulator-insert_ball manipulator-insert_peg pendulum-swingup point_mass-easy point_mass-hard
+    quadruped-escape quadruped-fetch quadruped-run quadruped-walk reacher-easy reacher-hard stacker-stack_2
+    stacker-stack_4 swimmer-swimmer15 swimmer-swimmer6 walker-run walker-stand walker-walk""".split()
+)
 
 
 def split_task(task: str) -> tuple[str, str]:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
+import numpy as np
 import torch
 
 from ..errors import CsdreamError
@@ -28,3 +31,14 @@ def resolve_device(name: str) -> torch.device:
     if name == "cpu":
         return torch.device("cpu")
     raise CsdreamError(f"unknown device '{name}'; use auto, cpu, cuda, cuda:N or mps")
+
+
+def batch_to_device(batch: Mapping[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:
+    """numpy arrays -> tensors on ``device`` as they are (frames stay uint8 and are normalised
+    there). For CUDA the host tensors are pinned so the copies are asynchronous DMA transfers."""
+    pin = device.type == "cuda"
+    out = {}
+    for key, value in batch.items():
+        tensor = torch.from_numpy(np.ascontiguousarray(value))
+        out[key] = tensor.pin_memory().to(device, non_blocking=True) if pin else tensor.to(device)
+    return out

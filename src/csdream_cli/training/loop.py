@@ -35,17 +35,19 @@ from typing import Any
 import numpy as np
 import torch
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from ..config import ResolvedConfig
 from ..errors import CsdreamError
 from ..rundir import RunDir
 from ..simulators import make as make_simulator
+from .allocator import keep_freed_memory
 from .build import build_agent
 from .checkpoint import check_compatible, latest_checkpoint_data, load_agent_state, restore_rng, rng_state
 from .checkpoint import save_checkpoint
+from .device import batch_to_device
 from .evaluate import action_dim, random_action, rollout, to_env_action
 from .logger import MetricsLogger, last_logged_step
+from .progress import progress_bar, stats_line
 from .replay import Replay
 
 
@@ -114,6 +116,8 @@ class Trainer:
         random.seed(cfg.seed)
         if cfg.train.threads:
             torch.set_num_threads(cfg.train.threads)
+        if cfg.train.keep_freed_memory:
+            keep_freed_memory()
         torch.manual_seed(cfg.seed)
         self.env = make_simulator(cfg, seed=cfg.seed, split="train")
         try:
@@ -249,7 +253,7 @@ class Trainer:
     def _update(self) -> None:
         tc, c = self.train_cfg, self.counters
         batch_np = self.replay.sample(tc.batch_size, tc.batch_length, self.sampler_rng)
-        batch = {k: torch.from_numpy(v).to(self.device, non_blocking=True) for k, v in batch_np.items()}
+        batch = batch_to_device(batch_np, self.device)
         metrics = self.agent.train_step(batch)
         c.updates += 1
         bad = metrics.get("nonfinite")
@@ -366,11 +370,7 @@ class Trainer:
         next_ckpt = (c.env_steps // tc.checkpoint_every + 1) * tc.checkpoint_every
         next_eval = (c.env_steps // tc.eval_every + 1) * tc.eval_every if tc.eval_every else None
         start_env, start_updates, update_time = c.env_steps, c.updates, 0.0
-        progress = Progress(
-            TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("env steps"),
-            TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[stats]}"),
-            console=self.console, disable=not show_progress, transient=False,
-        )
+        progress = progress_bar(self.console, show_progress)
         state = self.agent.initial_policy_state(1)
         obs, _ = self.env.reset(seed=episode_seed(self.cfg.seed, "train", c.episodes))
         self.replay.add(obs, np.zeros(dim, np.float32), 0.0, True, False)
@@ -428,27 +428,13 @@ class Trainer:
                     logger.log(c.env_steps, row)
                     next_log += tc.log_every
                     if not (self.console.is_terminal and show_progress):  # a log line where no live bar shows
-                        self.console.print(self._stats_text(row, c.env_steps, total), highlight=False)
+                        line = stats_line(row, step=c.env_steps, total=total, last_return=self.last_return)
+                        self.console.print(line, highlight=False)
                 if c.env_steps >= next_ckpt:
                     self.checkpoint()
                     next_ckpt += tc.checkpoint_every
-                stats = self._stats_text(self.last_metrics, None, None, elapsed=time.time() - start_time,
-                                         env0=start_env, upd0=start_updates)
+                elapsed = max(time.time() - start_time, 1e-9)
+                rates = ((c.env_steps - start_env) / elapsed, (c.updates - start_updates) / elapsed)
+                stats = stats_line(self.last_metrics, rates=rates, last_return=self.last_return)
                 progress.update(task, completed=min(c.env_steps, total), stats=stats)
         return None
-
-    def _stats_text(self, metrics: dict[str, Any], step: int | None, total: int | None, elapsed: float | None = None,
-                    env0: int = 0, upd0: int = 0) -> str:
-        parts = []
-        if step is not None:
-            parts.append(f"step {step}/{total}")
-        if elapsed:
-            parts.append(f"{(self.counters.env_steps - env0) / elapsed:.1f} env/s")
-            parts.append(f"{(self.counters.updates - upd0) / elapsed:.2f} upd/s")
-        if self.last_return is not None:
-            parts.append(f"return {self.last_return:.1f}")
-        if "wm/loss" in metrics:
-            parts.append(f"wm {metrics['wm/loss']:.3g}")
-        if "wm/mi_upper_bound" in metrics:
-            parts.append(f"MI {metrics['wm/mi_upper_bound']:.3g}")
-        return "  ".join(parts)

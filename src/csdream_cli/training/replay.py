@@ -18,6 +18,7 @@ on arriving at o_t, ``is_first`` and ``is_terminal`` flags.
 from __future__ import annotations
 
 import io
+import mmap
 import re
 import zipfile
 from collections import deque
@@ -30,6 +31,18 @@ from ..rundir import atomic_write_bytes
 
 _EPISODE = re.compile(r"^ep_(\d+)_(\d+)_(\d+)\.npz$")
 KEYS = ("image", "action", "reward", "is_first", "is_terminal")
+
+
+def lazy_zeros(shape: tuple[int, ...], dtype: np.dtype | type) -> np.ndarray:
+    """A zero-filled array on its own anonymous memory map: pages are committed only when written
+    (1M 64x64x3 frames reserve 12.3 GB but cost nothing until filled), independent of how the
+    C allocator is tuned (:mod:`.allocator`), and returned to the system when the array dies."""
+    nbytes = max(int(np.prod(shape)) * np.dtype(dtype).itemsize, 1)
+    if hasattr(mmap, "MAP_PRIVATE"):
+        buffer = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    else:  # Windows: an anonymous, lazily committed mapping too
+        buffer = mmap.mmap(-1, nbytes)
+    return np.frombuffer(buffer, dtype=dtype, count=int(np.prod(shape))).reshape(shape)
 
 
 class Replay:
@@ -51,8 +64,7 @@ class Replay:
                 memmap_path, mode="w+", dtype=np.uint8, shape=(self.capacity, *obs_shape)
             )
         else:
-            # np.zeros is backed by untouched (lazily committed) pages: memory grows with the data.
-            self.image = np.zeros((self.capacity, *obs_shape), np.uint8)
+            self.image = lazy_zeros((self.capacity, *obs_shape), np.uint8)
         self.action = np.zeros((self.capacity, action_dim), np.float32)
         self.reward = np.zeros((self.capacity,), np.float32)
         self.is_first = np.zeros((self.capacity,), bool)

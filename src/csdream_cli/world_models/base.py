@@ -209,9 +209,11 @@ class WorldModel(nn.Module, abc.ABC):
         embed = self.encode(image)
         post, terms, metrics = self.latent_losses(embed, batch)
         features = self.policy_features(post)
-        recon = self.decode(self.decoder_features(post))
-        target = image.float() / 255.0
-        terms["wm/image"] = (cfg.image_scale, (recon - target).square().sum((-3, -2, -1)))
+        target = image.float().div_(255.0)
+        error = self.decode(self.decoder_features(post)) - target
+        del target  # neither it nor the reconstruction is kept for backward: free them before the heads run
+        terms["wm/image"] = (cfg.image_scale, error.square().sum((-3, -2, -1)))
+        del error
         terms["wm/reward"] = (cfg.reward_scale, -self.reward(features).log_prob(batch["reward"]))
         cont_target = 1.0 - batch["is_terminal"].float()
         terms["wm/cont"] = (cfg.cont_scale, -self.cont(features).log_prob(cont_target))

@@ -1,8 +1,10 @@
 """Network building blocks shared by every world model and the actor-critic (DreamerV3 v1).
 
-* :class:`LayerNorm` (eps 1e-3, float32 statistics like v1 ``Norm``),
+* :class:`LayerNorm` (eps 1e-3, float32 statistics like v1 ``Norm``) and :func:`norm_silu`, the
+  fused ``SiLU(LayerNorm(x))`` every block uses (it keeps one activation instead of three for backward),
 * :class:`DenseNormAct`: ``Linear`` without bias + LayerNorm + SiLU, and :class:`MLP` of them,
 * :class:`LayerNormGRUCell`: the v1 GRU (``Linear([h, x] -> 3 deter)`` + LN, ``update - 1`` bias),
+  its LayerNorm and gates fused the same way (backward recomputes them from the Linear's output),
 * :class:`ConvEncoder` / :class:`ConvDecoder`: stride-2 k=4 (transposed) convolutions down to /
   up from 4x4 (v1 ``minres 4``), channels ``depth * 2**i``,
 * the v1 initialisers: truncated normal with fan-avg scaling for hidden layers, uniform with an
@@ -90,6 +92,72 @@ class LayerNorm(nn.LayerNorm):
         super().__init__(size, eps=eps)
 
 
+class _LayerNormSiLU(torch.autograd.Function):
+    """``silu(layer_norm(x))`` that saves only ``x`` (and the per-row statistics) for backward.
+
+    Unfused, autograd keeps three tensors of ``x``'s size per block: LayerNorm's input, SiLU's
+    input (the normalised values) and SiLU's output (kept by the next layer). Here the normalised
+    values are recomputed in backward from ``x`` (one LayerNorm pass), which cuts the activation
+    memory of the conv stacks and MLPs by a third, and backward works in a single x-sized buffer.
+    The arithmetic is ATen's own ``native_layer_norm`` / ``silu_backward`` /
+    ``native_layer_norm_backward``, so values and gradients match the unfused modules.
+    """
+
+    @staticmethod
+    def forward(ctx, x: Tensor, weight: Tensor, bias: Tensor, eps: float) -> Tensor:  # type: ignore[override]
+        normed, mean, rstd = torch.native_layer_norm(x, (x.shape[-1],), weight, bias, eps)
+        ctx.save_for_backward(x, weight, bias, mean, rstd)
+        ctx.eps = eps
+        return F.silu(normed, inplace=True)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad: Tensor):  # type: ignore[override]
+        x, weight, bias, mean, rstd = ctx.saved_tensors
+        mask = list(ctx.needs_input_grad[:3])
+        shape = (x.shape[-1],)
+        # One x-sized buffer holds, in turn, the recomputed normalised values and SiLU's backward
+        buffer = torch.native_layer_norm(x, shape, weight, bias, ctx.eps)[0]
+        torch.ops.aten.silu_backward.grad_input(grad.to(buffer.dtype), buffer, grad_input=buffer)
+        if x.device.type != "cpu" or not mask[0]:
+            grad_x, grad_weight, grad_bias = torch.ops.aten.native_layer_norm_backward(
+                buffer, x, shape, mean, rstd, weight, bias, mask
+            )
+        else:
+            # ... and then LayerNorm's input gradient: ATen's CPU kernel finishes reading a row of
+            # the output gradient (for the row's sums and gamma/beta) before writing that row
+            # (tests/test_blocks.py checks the result against the unfused modules). CUDA computes
+            # gamma/beta gradients in a second kernel, after dX, so it gets its own buffer above.
+            # (the out= variant computes all three gradients; unwanted ones are dropped below)
+            grad_x, grad_weight, grad_bias = buffer, torch.empty_like(weight), torch.empty_like(bias)
+            torch.ops.aten.native_layer_norm_backward.out(
+                buffer, x, shape, mean, rstd, weight, bias, [True, True, True],
+                out0=grad_x, out1=grad_weight, out2=grad_bias,
+            )
+        return (grad_x if mask[0] else None, grad_weight if mask[1] else None, grad_bias if mask[2] else None, None)
+
+
+def norm_silu(norm: nn.LayerNorm, x: Tensor) -> Tensor:
+    """``F.silu(norm(x))`` over the last axis, with the memory-saving fused backward.
+
+    Falls back to the two modules where the fused kernel does not apply: under autocast (which
+    picks LayerNorm's dtype per device), for non-float inputs, or when nothing needs a gradient.
+    """
+    if not _fusable(norm, x):
+        return F.silu(norm(x))
+    return _LayerNormSiLU.apply(x, norm.weight, norm.bias, norm.eps)
+
+
+def _fusable(norm: nn.LayerNorm, x: Tensor) -> bool:
+    """The fused LayerNorm functions apply: gradients are needed, no autocast, one float dtype."""
+    return (
+        not torch.is_autocast_enabled(x.device.type)
+        and torch.is_grad_enabled()
+        and (x.requires_grad or norm.weight.requires_grad)
+        and x.dtype == norm.weight.dtype
+    )
+
+
 class DenseNormAct(nn.Module):
     """``Linear(no bias) -> LayerNorm(eps=1e-3) -> SiLU`` with v1 truncated-normal init."""
 
@@ -100,7 +168,7 @@ class DenseNormAct(nn.Module):
         init_normal_fan_avg_(self.linear.weight)
 
     def forward(self, x: Tensor) -> Tensor:
-        return F.silu(self.norm(self.linear(x)))
+        return norm_silu(self.norm, self.linear(x))
 
 
 class MLP(nn.Sequential):
@@ -125,11 +193,57 @@ class LayerNormGRUCell(nn.Module):
         init_normal_fan_avg_(self.linear.weight)
 
     def forward(self, x: Tensor, deter: Tensor) -> Tensor:
-        parts = self.norm(self.linear(torch.cat([deter.to(x.dtype), x], -1))).float()
-        reset, cand, update = parts.chunk(3, -1)
-        cand = torch.tanh(torch.sigmoid(reset) * cand)
-        update = torch.sigmoid(update - 1.0)
-        return update * cand + (1.0 - update) * deter
+        pre = self.linear(torch.cat([deter.to(x.dtype), x], -1))
+        if _fusable(self.norm, pre) and deter.dtype == pre.dtype:
+            return _LayerNormGRUGates.apply(pre, self.norm.weight, self.norm.bias, self.norm.eps, deter)
+        return _gru_gates(self.norm(pre).float(), deter)
+
+
+def _gru_gates(parts: Tensor, deter: Tensor) -> Tensor:
+    """v1 GRU gates on the normalised ``[r, c, u]``: ``h' = u' * tanh(sigmoid(r) * c) + (1 - u') * h``."""
+    reset, cand, update = parts.chunk(3, -1)
+    cand = torch.tanh(torch.sigmoid(reset) * cand)
+    update = torch.sigmoid(update - 1.0)
+    return update * cand + (1.0 - update) * deter
+
+
+class _LayerNormGRUGates(torch.autograd.Function):
+    """LayerNorm + the GRU gates of :class:`LayerNormGRUCell` that save only the Linear's output.
+
+    Unfused, one GRU step keeps ~5x its state size for backward (the normalised gates, each
+    sigmoid/tanh output, the products); 15 imagination steps from 1024 start states made that
+    ~0.5 GB of a size-S behaviour update. Here backward recomputes the normalised values (one
+    LayerNorm pass) and the gates from the Linear's output, then applies the chain rule by hand.
+    """
+
+    @staticmethod
+    def forward(ctx, pre: Tensor, weight: Tensor, bias: Tensor, eps: float, deter: Tensor) -> Tensor:  # type: ignore[override]
+        parts, mean, rstd = torch.native_layer_norm(pre, (pre.shape[-1],), weight, bias, eps)
+        ctx.save_for_backward(pre, weight, bias, mean, rstd, deter)
+        ctx.eps = eps
+        return _gru_gates(parts, deter)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad: Tensor):  # type: ignore[override]
+        pre, weight, bias, mean, rstd, deter = ctx.saved_tensors
+        shape = (pre.shape[-1],)
+        parts = torch.native_layer_norm(pre, shape, weight, bias, ctx.eps)[0]
+        r, c, u = parts.chunk(3, -1)
+        reset = torch.sigmoid(r)
+        cand = torch.tanh(reset * c)
+        update = torch.sigmoid(u - 1.0)
+        grad_deter = grad * (1.0 - update)
+        grad_tanh_in = grad * update * (1.0 - cand * cand)  # d h' / d (reset * c)
+        grad_parts = torch.cat([
+            grad_tanh_in * c * reset * (1.0 - reset),  # d / d r
+            grad_tanh_in * reset,  # d / d c
+            grad * (cand - deter) * update * (1.0 - update),  # d / d u
+        ], -1)
+        grad_pre, grad_weight, grad_bias = torch.ops.aten.native_layer_norm_backward(
+            grad_parts, pre, shape, mean, rstd, weight, bias, list(ctx.needs_input_grad[:3])
+        )
+        return grad_pre, grad_weight, grad_bias, None, grad_deter if ctx.needs_input_grad[4] else None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -152,9 +266,74 @@ def check_image_shape(obs_shape: tuple[int, ...]) -> tuple[int, int, int]:
     return height, width, channels
 
 
-def _channel_norm(norm: nn.Module, x: Tensor) -> Tensor:
-    """LayerNorm over the channels of an NCHW tensor (a free view when it is channels-last)."""
-    return norm(x.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)
+def _tensor_key(t: Tensor) -> tuple:
+    return (t.data_ptr(), tuple(t.shape), t.stride(), t.dtype)
+
+
+class RecomputedConvInputs:
+    """Within ``with``: a conv's input that is a channel :func:`norm_silu` block's output is not
+    kept for backward; the conv gets it recomputed from the block's input, which the block keeps anyway.
+
+    A conv stack then keeps one activation per stage instead of two (the conv output; its
+    ``SiLU(LayerNorm(.))`` is recomputed once more in backward, ~2 elementwise passes). Implemented
+    with :func:`torch.autograd.graph.saved_tensors_hooks`: every tensor saved inside the block
+    passes ``pack``; those :meth:`note`-d as ``silu(layer_norm(x)).permute(0, 3, 1, 2)`` are stored as
+    that recipe, everything else as itself. The recomputation runs the same ATen kernels on the
+    same input, so the conv's gradients are bit-identical to keeping the tensor.
+    """
+
+    def __init__(self) -> None:
+        self._recipes: dict[tuple, tuple[Tensor, Tensor, Tensor, float]] = {}
+        self._hooks = torch.autograd.graph.saved_tensors_hooks(self._pack, self._unpack)
+
+    def __enter__(self) -> RecomputedConvInputs:
+        self._hooks.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._hooks.__exit__(*exc)
+        self._recipes.clear()
+
+    def channel_norm_silu(self, norm: nn.LayerNorm, x: Tensor) -> Tensor:
+        """SiLU(LayerNorm over the channels) of an NCHW tensor, noted for recomputation when fused."""
+        nhwc = x.permute(0, 2, 3, 1)
+        out = norm_silu(norm, nhwc).permute(0, 3, 1, 2)
+        if out.grad_fn is not None and type(out.grad_fn).__name__ == "PermuteBackward0" and _fused(out):
+            self._recipes[_tensor_key(out)] = (nhwc, norm.weight, norm.bias, norm.eps)
+        return out
+
+    def _pack(self, t: Tensor) -> object:
+        # popped: each block output is saved once, by the next conv (and an address reused later
+        # by another tensor of the same shape must not match)
+        recipe = self._recipes.pop(_tensor_key(t), None) if not isinstance(t, nn.Parameter) else None
+        return t if recipe is None else _Recipe(recipe)
+
+    @staticmethod
+    def _unpack(packed: object) -> Tensor:
+        if isinstance(packed, _Recipe):
+            x, weight, bias, eps = packed.recipe
+            with torch.no_grad():
+                normed = torch.native_layer_norm(x, (x.shape[-1],), weight, bias, eps)[0]
+                return F.silu(normed, inplace=True).permute(0, 3, 1, 2)
+        return packed  # type: ignore[return-value]
+
+
+class _Recipe:
+    __slots__ = ("recipe",)
+
+    def __init__(self, recipe: tuple) -> None:
+        self.recipe = recipe
+
+
+def _fused(out: Tensor) -> bool:
+    """Was ``out`` (a permuted view) produced by the fused block (not the unfused fallback)?"""
+    parent = out.grad_fn.next_functions[0][0] if out.grad_fn is not None else None
+    return parent is not None and type(parent).__name__ == "_LayerNormSiLUBackward"
+
+
+def _channel_norm_silu(norm: nn.LayerNorm, x: Tensor) -> Tensor:
+    """SiLU(LayerNorm over the channels) of an NCHW tensor (free views when it is channels-last)."""
+    return norm_silu(norm, x.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)
 
 
 class ConvEncoder(nn.Module):
@@ -184,9 +363,10 @@ class ConvEncoder(nn.Module):
     def forward(self, image: Tensor) -> Tensor:
         """``[N, H, W, C]`` uint8 -> ``[N, out_features]``."""
         # [N, H, W, C] -> NCHW view with channels-last strides (what oneDNN convolutions prefer).
-        x = (image.float() / 255.0 - 0.5).permute(0, 3, 1, 2)
-        for conv, norm in zip(self.convs, self.norms):
-            x = F.silu(_channel_norm(norm, conv(x)))
+        x = image.float().div_(255.0).sub_(0.5).permute(0, 3, 1, 2)  # one buffer, not three
+        with RecomputedConvInputs() as stage:
+            for conv, norm in zip(self.convs, self.norms):
+                x = stage.channel_norm_silu(norm, conv(x))
         return x.permute(0, 2, 3, 1).reshape(x.shape[0], -1)
 
 
@@ -224,8 +404,9 @@ class ConvDecoder(nn.Module):
         """``[N, in_features]`` -> ``[N, H, W, C]`` mean image in ``[0, 1]`` units."""
         x = self.linear(features).reshape(-1, MIN_RESOLUTION, MIN_RESOLUTION, self.top_channels)
         x = x.permute(0, 3, 1, 2)
-        for i, conv in enumerate(self.convs):
-            x = conv(x)
-            if i < len(self.norms):
-                x = F.silu(_channel_norm(self.norms[i], x))
+        with RecomputedConvInputs() as stage:
+            for i, conv in enumerate(self.convs):
+                x = conv(x)
+                if i < len(self.norms):
+                    x = stage.channel_norm_silu(self.norms[i], x)
         return x.permute(0, 2, 3, 1).float() + 0.5

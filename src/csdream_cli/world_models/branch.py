@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .blocks import DenseNormAct, LayerNorm, LayerNormGRUCell, init_normal_fan_avg_, output_linear
+from .blocks import DenseNormAct, LayerNorm, LayerNormGRUCell, init_normal_fan_avg_, norm_silu, output_linear
 from .distributions import mode_one_hot, straight_through, unimix_probs
 
 State = dict[str, Tensor]
@@ -51,7 +51,7 @@ class PosteriorTrunk(nn.Module):
     def forward(self, step_inputs: Tensor, embed_projection: Tensor) -> Tensor:
         """``[N, step_size]`` and ``[N, hidden]`` -> ``[N, hidden]``."""
         pre = torch.addmm(embed_projection, step_inputs, self.step_weight.t())
-        return F.silu(self.norm(pre))
+        return norm_silu(self.norm, pre)
 
 
 class LatentBranch(nn.Module):
