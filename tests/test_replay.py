@@ -84,12 +84,12 @@ def test_an_episode_must_start_with_is_first():
 
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads RssAnon from /proc")
 def test_an_empty_ring_costs_no_memory_until_frames_are_written():
-    from csdream_cli.bench import current_memory_gb
+    from csdream_cli.bench import current_memory_gib
 
-    before = current_memory_gb()["anon"]
+    before = current_memory_gib()["anon"]
     replay = Replay(200_000, (64, 64, 3), 6)  # 2.46 GB of frames reserved
-    reserved = current_memory_gb()["anon"] - before
+    reserved = current_memory_gib()["anon"] - before
     assert replay.image.nbytes == 200_000 * 64 * 64 * 3 and reserved < 0.05
     replay.image[:10_000] = 1  # 123 MB written
-    written = current_memory_gb()["anon"] - before
+    written = current_memory_gib()["anon"] - before
     assert 0.10 < written < 0.20

@@ -32,8 +32,8 @@ from .config import load_config, resolve_dict, validate
 from .config.variants import apply_variant
 
 
-def peak_rss_gb() -> float:
-    """Peak resident set size of this process in GB (Linux reports KiB)."""
+def peak_rss_gib() -> float:
+    """Peak resident set size of this process in GiB (2**30 bytes; Linux reports KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
 
 
@@ -143,13 +143,13 @@ def bench_config(preset: str, world_model: str | None, precision: str | None, ov
     return validate(data, source=preset)
 
 
-def current_memory_gb() -> dict[str, float]:
+def current_memory_gib() -> dict[str, float]:
     """This process's resident memory now (Linux ``/proc/self/status``): total, anonymous and
-    file-backed (a memory-mapped replay is file-backed page cache), in GB."""
+    file-backed (a memory-mapped replay is file-backed page cache), in GiB."""
     try:
         status = Path("/proc/self/status").read_text()
     except OSError:
-        return {"rss": peak_rss_gb(), "anon": float("nan"), "file": float("nan")}
+        return {"rss": peak_rss_gib(), "anon": float("nan"), "file": float("nan")}
     def field(name: str) -> float:
         match = re.search(rf"^{name}:\s+(\d+) kB", status, re.M)
         return int(match.group(1)) / 1024**2 if match else float("nan")
@@ -174,14 +174,14 @@ def replay_figures(steps: int, obs_shape: tuple[int, ...], action_dim: int, batc
             "reward": np.zeros(episode_length, np.float32), "is_first": np.zeros(episode_length, bool),
             "is_terminal": np.zeros(episode_length, bool),
         }
-        before = current_memory_gb()
+        before = current_memory_gib()
         replay = Replay(steps, obs_shape, action_dim, memmap_path=Path(tmp) / "frames.npy" if memmap else None)
         t0 = time.perf_counter()
         while len(replay) < steps:
             n = min(episode_length, steps - len(replay))
             replay.add_episode({k: v[:n] for k, v in episode.items()})
         fill_s = time.perf_counter() - t0
-        after = current_memory_gb()
+        after = current_memory_gib()
         times = []
         for _ in range(20):
             t0 = time.perf_counter()
@@ -192,9 +192,9 @@ def replay_figures(steps: int, obs_shape: tuple[int, ...], action_dim: int, batc
     per_step = added["anon"] * 1024**3 / steps if memmap else added["rss"] * 1024**3 / steps
     return {
         "steps": steps, "memmap": memmap, "fill_s": fill_s, "sample_s": statistics.median(times),
-        "added_rss_gb": added["rss"], "added_anon_gb": added["anon"], "added_file_gb": added["file"],
+        "added_rss_gib": added["rss"], "added_anon_gib": added["anon"], "added_file_gib": added["file"],
         "frame_bytes": int(np.prod(obs_shape)), "resident_bytes_per_step": per_step,
-        "projected_1m_steps_gb": per_step * 1e6 / 1024**3,
+        "projected_1m_steps_gib": per_step * 1e6 / 1024**3,
     }
 
 
@@ -310,9 +310,9 @@ def run_benchmark(
     result["world_model_update"] = _stats(wm_times)
     result["behavior_update"] = _stats(beh_times)
     result["train_step"] = _stats(step_times)
-    result["peak_rss_gb"] = peak_rss_gb()
+    result["peak_rss_gib"] = peak_rss_gib()
     if torch_device.type == "cuda":
-        result["peak_gpu_memory_gb"] = torch.cuda.max_memory_allocated(torch_device) / 1024**3
+        result["peak_gpu_memory_gib"] = torch.cuda.max_memory_allocated(torch_device) / 1024**3
     # FLOPs of one step, counted on the eager modules (the counter sees every matmul and conv).
     counter = flop_counter()
     with counter, _eager(agent):
@@ -363,20 +363,21 @@ def render(result: dict[str, Any], console) -> None:
     table.add_row(f"matmul GFLOP/s ({result['precision']}, this machine; median, next to each step)",
                   f"{result['matmul_gflops']:.1f}")
     table.add_row("step efficiency (achieved / matmul; median over steps)", f"{result['efficiency']:.1%}")
-    table.add_row("peak RSS (train-step process)", f"{result['peak_rss_gb']:.2f} GB")
+    table.add_row("peak RSS (train-step process)", f"{result['peak_rss_gib']:.2f} GiB")
     table.add_row("allocator", result["allocator"])
-    if "peak_gpu_memory_gb" in result:
-        table.add_row("peak GPU memory", f"{result['peak_gpu_memory_gb']:.2f} GB")
+    if "peak_gpu_memory_gib" in result:
+        table.add_row("peak GPU memory", f"{result['peak_gpu_memory_gib']:.2f} GiB")
     replay = result.get("replay")
     if replay:
         table.add_row("replay sample per batch", f"{replay['sample_s'] * 1e3:.2f} ms")
         kind = "memory-mapped file" if replay["memmap"] else "RAM"
-        added = (f"{replay['added_anon_gb']:.2f} GB anonymous + {replay['added_file_gb']:.2f} GB file pages"
-                 if replay["memmap"] else f"{replay['added_rss_gb']:.2f} GB")
+        added = (f"{replay['added_anon_gib']:.2f} GiB anonymous + {replay['added_file_gib']:.2f} GiB file pages"
+                 if replay["memmap"] else f"{replay['added_rss_gib']:.2f} GiB")
         table.add_row(f"replay of {replay['steps']:,} steps ({kind}): resident", added)
         table.add_row("replay resident bytes per step (frame bytes) -> 1M steps",
                       f"{replay['resident_bytes_per_step']:,.0f} ({replay['frame_bytes']:,}) -> "
-                      f"{replay['projected_1m_steps_gb']:.2f} GB")
+                      f"{replay['projected_1m_steps_gib']:.2f} GiB "
+                      f"({replay['resident_bytes_per_step'] * 1e6 / 1e9:.2f} GB)")
     rate = result["env_agent_steps_per_s"]
     table.add_row("environment agent steps/s", "-" if rate is None else f"{rate:.1f}")
     table.add_row(f"env steps per hour at train ratio {result['train_ratio']:g}", f"{result['env_steps_per_hour']:,.0f}")

@@ -11,9 +11,10 @@ Dynamo's default shape policy applies: a second batch size (acting with 1 enviro
 dynamic shapes.
 
 Measured on the 2-core CPU this project targets (``csdream bench --preset walker_run_clean
---compile``): slower than eager (8.5 s against 7.4 s per csrssm train step, and ~45 s of compiling
-in the first step): the step is matmul-bound there and the elementwise work it fuses is small.
-It is meant for GPUs, where the per-step kernels are launch-bound; off by default.
+--compile``, alternating with eager runs): no gain (8.36 s against 8.21 s per csrssm train step,
++0.6 GiB peak memory, ~50 s of compiling in the first steps): the step is matmul-bound there and
+the elementwise work it fuses is small. It is meant for GPUs, where the per-step kernels are
+launch-bound; off by default.
 """
 
 from __future__ import annotations

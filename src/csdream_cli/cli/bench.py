@@ -15,7 +15,7 @@ def bench(
     preset: str = typer.Option("walker_run_clean", "--preset", "-p", help="preset whose shapes and sizes are benchmarked"),
     world_model: str = typer.Option("csrssm", "--world-model", help="csrssm | rssm"),
     precision: str = typer.Option("fp32", "--precision", help="fp32 | bf16 (autocast where safe)"),
-    device: str = typer.Option("cpu", "--device", help="auto | cpu | cuda"),
+    device: str = typer.Option("auto", "--device", help="auto (CUDA when present) | cpu | cuda | cuda:N"),
     iters: int = typer.Option(3, "--iters", min=1, help="timed train steps"),
     warmup: int = typer.Option(1, "--warmup", min=0, help="untimed train steps first"),
     env_steps: int = typer.Option(200, "--env-steps", min=0, help="random-policy agent steps to time the simulator (0: skip)"),
