@@ -73,15 +73,21 @@ def test_the_fused_backward_passes_gradcheck_in_float64():
     assert torch.autograd.gradcheck(lambda v, w, b: _LayerNormSiLU.apply(v, w, b, norm.eps), (x, norm.weight, norm.bias))
 
 
-def test_under_autocast_the_block_is_the_plain_modules():
+def test_under_autocast_the_blocks_are_the_plain_modules():
+    from csdream_cli.world_models.blocks import LayerNormGRUCell, _gru_gates
+
     torch.manual_seed(0)
-    block = DenseNormAct(16, 32)
-    x = torch.randn(4, 16, requires_grad=True)
+    block, cell = DenseNormAct(16, 32), LayerNormGRUCell(32, 8)
+    x, deter = torch.randn(4, 16, requires_grad=True), torch.randn(4, 8)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         out = block(x)
         ref = F.silu(block.norm(block.linear(x)))
-    assert out.dtype == ref.dtype
+        h = cell(out, deter)
+        ref_h = _gru_gates(cell.norm(cell.linear(torch.cat([deter.to(out.dtype), out], -1))).float(), deter)
+    assert out.dtype == ref.dtype == torch.bfloat16 and h.dtype == torch.float32
+    assert type(h.grad_fn).__name__ != "_LayerNormGRUGatesBackward"
     torch.testing.assert_close(out, ref)
+    torch.testing.assert_close(h, ref_h)
 
 
 def _saved_bytes(fn) -> int:

@@ -140,8 +140,8 @@ class _LayerNormSiLU(torch.autograd.Function):
 def norm_silu(norm: nn.LayerNorm, x: Tensor) -> Tensor:
     """``F.silu(norm(x))`` over the last axis, with the memory-saving fused backward.
 
-    Falls back to the two modules where the fused kernel does not apply: under autocast (which
-    picks LayerNorm's dtype per device), for non-float inputs, or when nothing needs a gradient.
+    Falls back to the two modules where the fused function does not apply (see :func:`_fusable`):
+    under autocast, for mixed dtypes, or when nothing needs a gradient.
     """
     if not _fusable(norm, x):
         return F.silu(norm(x))
@@ -149,7 +149,12 @@ def norm_silu(norm: nn.LayerNorm, x: Tensor) -> Tensor:
 
 
 def _fusable(norm: nn.LayerNorm, x: Tensor) -> bool:
-    """The fused LayerNorm functions apply: gradients are needed, no autocast, one float dtype."""
+    """The fused LayerNorm functions apply: gradients are needed, no autocast, one float dtype.
+
+    Under autocast the plain modules run: CUDA autocast puts LayerNorm in float32, and on CPU the
+    fused bf16 path measured slower (5.4 s vs 4.2 s per csrssm bf16 step: ATen's mixed bf16/fp32
+    LayerNorm kernel makes the recomputation cost more than the saved memory traffic).
+    """
     return (
         not torch.is_autocast_enabled(x.device.type)
         and torch.is_grad_enabled()
@@ -194,7 +199,7 @@ class LayerNormGRUCell(nn.Module):
 
     def forward(self, x: Tensor, deter: Tensor) -> Tensor:
         pre = self.linear(torch.cat([deter.to(x.dtype), x], -1))
-        if _fusable(self.norm, pre) and deter.dtype == pre.dtype:
+        if _fusable(self.norm, pre) and deter.dtype == torch.promote_types(pre.dtype, torch.float32):
             return _LayerNormGRUGates.apply(pre, self.norm.weight, self.norm.bias, self.norm.eps, deter)
         return _gru_gates(self.norm(pre).float(), deter)
 
@@ -221,14 +226,14 @@ class _LayerNormGRUGates(torch.autograd.Function):
         parts, mean, rstd = torch.native_layer_norm(pre, (pre.shape[-1],), weight, bias, eps)
         ctx.save_for_backward(pre, weight, bias, mean, rstd, deter)
         ctx.eps = eps
-        return _gru_gates(parts, deter)
+        return _gru_gates(parts.to(deter.dtype), deter)  # the gates in the state's precision (float32)
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad: Tensor):  # type: ignore[override]
         pre, weight, bias, mean, rstd, deter = ctx.saved_tensors
         shape = (pre.shape[-1],)
-        parts = torch.native_layer_norm(pre, shape, weight, bias, ctx.eps)[0]
+        parts = torch.native_layer_norm(pre, shape, weight, bias, ctx.eps)[0].to(deter.dtype)
         r, c, u = parts.chunk(3, -1)
         reset = torch.sigmoid(r)
         cand = torch.tanh(reset * c)
@@ -241,7 +246,7 @@ class _LayerNormGRUGates(torch.autograd.Function):
             grad * (cand - deter) * update * (1.0 - update),  # d / d u
         ], -1)
         grad_pre, grad_weight, grad_bias = torch.ops.aten.native_layer_norm_backward(
-            grad_parts, pre, shape, mean, rstd, weight, bias, list(ctx.needs_input_grad[:3])
+            grad_parts.to(pre.dtype), pre, shape, mean, rstd, weight, bias, list(ctx.needs_input_grad[:3])
         )
         return grad_pre, grad_weight, grad_bias, None, grad_deter if ctx.needs_input_grad[4] else None
 
