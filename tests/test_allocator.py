@@ -54,10 +54,23 @@ def test_keeping_freed_memory_makes_later_steps_reuse_the_first_steps_pages():
     assert sum(result["faults"][1:]) < 0.3 * 9 * PAGES_PER_STEP, result
 
 
-def test_it_is_on_by_default_and_a_config_key_turns_it_off():
-    from csdream_cli.config import resolve_dict, validate
+@pytest.mark.parametrize("keep", [True, False])
+def test_the_trainer_tunes_the_allocator_unless_the_config_turns_it_off(tmp_path, monkeypatch, keep):
+    from pathlib import Path
 
-    cfg = validate(resolve_dict("quickstart", []), source="quickstart")
-    assert cfg.train.keep_freed_memory is True
-    cfg = validate(resolve_dict("quickstart", ["train.keep_freed_memory=false"]), source="quickstart")
-    assert cfg.train.keep_freed_memory is False
+    import torch
+    from rich.console import Console
+
+    from csdream_cli.config import load_config
+    from csdream_cli.rundir import RunDir
+    from csdream_cli.training import loop
+
+    calls = []
+    monkeypatch.setattr(loop, "keep_freed_memory", lambda: calls.append(True) or True)
+    tiny = str(Path(__file__).parent / "fixtures" / "tiny.yaml")
+    cfg = load_config(tiny, [f"train.keep_freed_memory={str(keep).lower()}"])
+    assert cfg.train.keep_freed_memory is keep
+    trainer = loop.Trainer(cfg, RunDir.create(tmp_path / "run", cfg.to_yaml(), {}), torch.device("cpu"),
+                           Console(quiet=True))
+    trainer.close()
+    assert calls == ([True] if keep else [])

@@ -282,8 +282,8 @@ class RecomputedConvInputs:
     A conv stack then keeps one activation per stage instead of two (the conv output; its
     ``SiLU(LayerNorm(.))`` is recomputed once more in backward, ~2 elementwise passes). Implemented
     with :func:`torch.autograd.graph.saved_tensors_hooks`: every tensor saved inside the block
-    passes ``pack``; those :meth:`note`-d as ``silu(layer_norm(x)).permute(0, 3, 1, 2)`` are stored as
-    that recipe, everything else as itself. The recomputation runs the same ATen kernels on the
+    passes ``pack``; the outputs of :meth:`channel_norm_silu` (``silu(layer_norm(x)).permute(0, 3, 1, 2)``)
+    are stored as that recipe, everything else as itself. The recomputation runs the same ATen kernels on the
     same input, so the conv's gradients are bit-identical to keeping the tensor.
     """
 
@@ -334,11 +334,6 @@ def _fused(out: Tensor) -> bool:
     """Was ``out`` (a permuted view) produced by the fused block (not the unfused fallback)?"""
     parent = out.grad_fn.next_functions[0][0] if out.grad_fn is not None else None
     return parent is not None and type(parent).__name__ == "_LayerNormSiLUBackward"
-
-
-def _channel_norm_silu(norm: nn.LayerNorm, x: Tensor) -> Tensor:
-    """SiLU(LayerNorm over the channels) of an NCHW tensor (free views when it is channels-last)."""
-    return norm_silu(norm, x.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)
 
 
 class ConvEncoder(nn.Module):
