@@ -21,14 +21,14 @@ import resource
 import statistics
 import tempfile
 import time
-from pathlib import Path
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from .config import load_config, resolve_dict, validate
+from .config import resolve_dict, validate
 from .config.variants import apply_variant
 
 
@@ -205,10 +205,8 @@ def data_side(cfg_data: dict[str, Any], source: str, env_steps: int, replay_step
     Runs in a spawned child of :func:`run_benchmark` (MuJoCo's GL context and a filled replay
     stay out of the train-step process).
     """
-    from gymnasium.spaces import Box
-
-    from .config import validate
     from .simulators import make as make_simulator
+    from .simulators.bench import time_random_steps
     from .training.evaluate import action_dim
 
     cfg = validate(cfg_data, source=source)
@@ -216,17 +214,7 @@ def data_side(cfg_data: dict[str, Any], source: str, env_steps: int, replay_step
     try:
         space = env.action_space
         obs_shape = tuple(int(v) for v in env.observation_space.shape)
-        rate = None
-        if env_steps > 0:
-            rng = np.random.default_rng(0)
-            env.reset(seed=0)
-            t0 = time.perf_counter()
-            for _ in range(env_steps):
-                act = space.sample() if not isinstance(space, Box) else rng.uniform(-1, 1, space.shape).astype(np.float32)
-                _, _, term, trunc, _ = env.step(act)
-                if term or trunc:
-                    env.reset()
-            rate = env_steps / (time.perf_counter() - t0)
+        rate = env_steps / time_random_steps(env, env_steps) if env_steps > 0 else None
     finally:
         env.close()
     replay = None
@@ -328,13 +316,12 @@ def run_benchmark(
     result["efficiency"] = statistics.median(
         total_flops / t / 1e9 / rate for t, rate in zip(step_times, matmul_rates)
     )
-    replay = data["replay"]
-    result["replay"] = replay
-    result["replay_sample_s"] = replay["sample_s"] if replay else None
+    result["replay"] = data["replay"]
+    sample_s = data["replay"]["sample_s"] if data["replay"] else 0.0
     env_rate = data["env_agent_steps_per_s"]
     result["env_agent_steps_per_s"] = env_rate
     updates_per_agent_step = cfg.train.train_ratio / (cfg.train.batch_size * cfg.train.batch_length)
-    seconds_per_agent_step = updates_per_agent_step * (step_s + (result["replay_sample_s"] or 0.0))
+    seconds_per_agent_step = updates_per_agent_step * (step_s + sample_s)
     if env_rate:
         seconds_per_agent_step += 1.0 / env_rate
     repeat = int(getattr(cfg.simulator.params, "action_repeat", 1))

@@ -10,12 +10,11 @@ one invocation; ``--report SWEEP_DIR`` aggregates at any time.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import re
 import shlex
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +32,7 @@ from ..analysis.sweep import (
     DEFAULT_TRAIN_COMMAND, VARIANTS, RunSpec, RunState, SweepPlan, check_existing_runs, plan_sweep, run_state,
     validate_plan, write_sweep_files,
 )
-from ..errors import ConfigError, CsdreamError, unknown_name
+from ..errors import ConfigError, unknown_name
 from .common import PRESET_HELP, console, handle_errors, set_option
 
 #: The ``csdream train`` command prefix each run uses (tests point it at a stand-in).

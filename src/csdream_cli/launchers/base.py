@@ -210,6 +210,39 @@ def interrupt_on_sigterm() -> Callable[[], None]:
     return restore
 
 
+def supervise(
+    statuses: list[JobStatus],
+    advance: Callable[[], bool],
+    stop: Callable[[], None],
+    on_update: UpdateCallback | None,
+    pause_s: float = 0.0,
+) -> list[JobStatus]:
+    """The loop every launcher runs until its jobs end.
+
+    ``advance()`` starts what fits and collects what ended, and returns whether jobs remain;
+    ``on_update(statuses)`` follows every round, then a pause of ``pause_s`` while jobs remain.
+    Ctrl-C or SIGTERM: ``stop()`` (the runs stay resumable), a last update, and re-raise.
+    """
+    restore = interrupt_on_sigterm()
+    try:
+        while statuses:
+            remaining = advance()
+            if on_update is not None:
+                on_update(statuses)
+            if not remaining:
+                break
+            if pause_s:
+                time.sleep(pause_s)
+    except KeyboardInterrupt:
+        stop()
+        if on_update is not None:
+            on_update(statuses)
+        raise
+    finally:
+        restore()
+    return statuses
+
+
 # --------------------------------------------------------------------------- one run at a time
 
 

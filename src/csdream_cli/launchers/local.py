@@ -13,7 +13,7 @@ from typing import IO
 
 from ..errors import RunDirError
 from .base import (
-    Job, JobState, JobStatus, LauncherOptions, UpdateCallback, acquire_lock, interrupt_on_sigterm, job_environment,
+    Job, JobState, JobStatus, LauncherOptions, UpdateCallback, acquire_lock, job_environment, supervise,
     lock_path, log_line,
 )
 
@@ -107,32 +107,22 @@ class LocalLauncher:
         statuses = [JobStatus(job) for job in jobs]
         queue = deque(statuses)
         running: dict[int, Running] = {}
-        restore = interrupt_on_sigterm()
-        try:
-            while queue or running:
-                while queue and len(running) < self.max_parallel:
-                    status = queue.popleft()
-                    started = self._start(status)
-                    if started is not None:
-                        running[id(status)] = (status, *started)
-                for key, (status, proc, log) in list(running.items()):
-                    code = proc.poll()
-                    if code is None:
-                        continue
-                    status.returncode, status.ended = code, time.time()
-                    status.state = JobState.DONE if code == 0 else JobState.FAILED
-                    log.close()
-                    del running[key]
-                if on_update is not None:
-                    on_update(statuses)
-                if running:
-                    time.sleep(self.poll_interval)
-        except KeyboardInterrupt:
-            self._stop(running)
-            if on_update is not None:
-                on_update(statuses)
-            raise
-        finally:
-            restore()
-        return statuses
+
+        def advance() -> bool:
+            while queue and len(running) < self.max_parallel:
+                status = queue.popleft()
+                started = self._start(status)
+                if started is not None:
+                    running[id(status)] = (status, *started)
+            for key, (status, proc, log) in list(running.items()):
+                code = proc.poll()
+                if code is None:
+                    continue
+                status.returncode, status.ended = code, time.time()
+                status.state = JobState.DONE if code == 0 else JobState.FAILED
+                log.close()
+                del running[key]
+            return bool(queue or running)
+
+        return supervise(statuses, advance, lambda: self._stop(running), on_update, self.poll_interval)
 

@@ -26,7 +26,7 @@ from typing import Any
 from ..errors import ConfigError
 from .base import (
     CANNOT_START, CannotStart, Job, JobState, JobStatus, LauncherError, LauncherOptions, UpdateCallback,
-    interrupt_on_sigterm, node_name, require_extra, run_job, start_command,
+    node_name, require_extra, run_job, start_command, supervise,
 )
 
 #: Environment for a Ray started by the sweep: bound to loopback, no usage reporting.
@@ -216,21 +216,13 @@ class RayLauncher:
         statuses = [JobStatus(job) for job in jobs]
         queue = deque(statuses)
         flight: dict[Any, tuple[Any, JobStatus]] = {}
-        restore = interrupt_on_sigterm()
-        try:
-            while queue or flight:
-                while queue and len(flight) < self.max_parallel:
-                    status = queue.popleft()
-                    task = self._submit(status)
-                    flight[task_key(task)] = (task, status)
-                self._drain(flight, timeout=self.poll_interval)
-                if on_update is not None:
-                    on_update(statuses)
-        except KeyboardInterrupt:
-            self._stop(flight)
-            if on_update is not None:
-                on_update(statuses)
-            raise
-        finally:
-            restore()
-        return statuses
+
+        def advance() -> bool:
+            while queue and len(flight) < self.max_parallel:
+                status = queue.popleft()
+                task = self._submit(status)
+                flight[task_key(task)] = (task, status)
+            self._drain(flight, timeout=self.poll_interval)  # waits for the next event
+            return bool(queue or flight)
+
+        return supervise(statuses, advance, lambda: self._stop(flight), on_update)

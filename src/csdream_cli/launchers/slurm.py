@@ -24,7 +24,7 @@ from typing import Any
 from ..errors import ConfigError
 from .base import (
     CANNOT_START, CannotStart, Job, JobState, JobStatus, LauncherError, LauncherOptions, RunningCommand, UpdateCallback,
-    common_folder, interrupt_on_sigterm, node_name, require_extra, start_command,
+    common_folder, node_name, require_extra, start_command, supervise,
 )
 
 CLUSTERS = ("slurm", "local")
@@ -189,29 +189,19 @@ class SlurmLauncher:
         executor = self.executor(jobs)
         queue = deque(statuses)
         flight: dict[int, tuple[Any, JobStatus]] = {}
-        restore = interrupt_on_sigterm()
-        try:
-            while queue or flight:
-                room = len(queue) if self.cluster != "local" else self.max_parallel - len(flight)
-                if queue and room > 0:
-                    batch = [queue.popleft() for _ in range(min(room, len(queue)))]
-                    for task, status in zip(self._submit(executor, batch), batch):
-                        flight[id(status)] = (task, status)
-                for key, (task, status) in list(flight.items()):
-                    if task.done():
-                        self._finish(task, status)
-                        del flight[key]
-                    elif status.state is JobState.QUEUED and (self.cluster == "local" or task.state in STARTED_STATES):
-                        status.state, status.started = JobState.RUNNING, time.time()
-                if on_update is not None:
-                    on_update(statuses)
-                if flight:
-                    time.sleep(self.poll_interval)
-        except KeyboardInterrupt:
-            self._stop(flight)
-            if on_update is not None:
-                on_update(statuses)
-            raise
-        finally:
-            restore()
-        return statuses
+
+        def advance() -> bool:
+            room = len(queue) if self.cluster != "local" else self.max_parallel - len(flight)
+            if queue and room > 0:
+                batch = [queue.popleft() for _ in range(min(room, len(queue)))]
+                for task, status in zip(self._submit(executor, batch), batch):
+                    flight[id(status)] = (task, status)
+            for key, (task, status) in list(flight.items()):
+                if task.done():
+                    self._finish(task, status)
+                    del flight[key]
+                elif status.state is JobState.QUEUED and (self.cluster == "local" or task.state in STARTED_STATES):
+                    status.state, status.started = JobState.RUNNING, time.time()
+            return bool(queue or flight)
+
+        return supervise(statuses, advance, lambda: self._stop(flight), on_update, self.poll_interval)

@@ -24,6 +24,25 @@ COMPOSITORS: tuple[str, ...] = ("segmentation", "color_threshold", "skybox")
 QUALITIES: tuple[str, ...] = ("faithful", "fast")
 
 
+def time_random_steps(env: Any, steps: int, *, warmup: int = 10, seed: int = 0) -> float:
+    """Seconds for ``steps`` uniformly random agent steps of ``env`` after ``warmup`` untimed ones.
+
+    Actions are drawn before the clock starts; episodes that end are reset inside the timed loop,
+    as in training. ``env`` is left open.
+    """
+    env.action_space.seed(seed)
+    actions = [env.action_space.sample() for _ in range(max(steps, warmup))]
+    env.reset(seed=seed)
+    for action in actions[:warmup]:
+        env.step(action)
+    start = time.perf_counter()
+    for action in actions[:steps]:
+        _, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            env.reset()
+    return time.perf_counter() - start
+
+
 def env_throughput(
     task: str = "walker-run",
     distractor: str = "none",
@@ -48,17 +67,7 @@ def env_throughput(
     params = {"task": task, "render_quality": render_quality, "image_size": image_size, **(simulator_params or {})}
     env = build_simulator(simulator, params, distractor, dict(distractor_params or {}), seed=seed)
     try:
-        env.action_space.seed(seed)
-        actions = [env.action_space.sample() for _ in range(max(steps, warmup))]
-        env.reset(seed=seed)
-        for action in actions[:warmup]:
-            env.step(action)
-        start = time.perf_counter()
-        for action in actions[:steps]:
-            _, _, terminated, truncated, _ = env.step(action)
-            if terminated or truncated:
-                env.reset()
-        seconds = time.perf_counter() - start
+        seconds = time_random_steps(env, steps, warmup=warmup, seed=seed)
         repeat = int(getattr(env, "action_repeat", 1))
         info = getattr(env, "run_info", {})
     finally:

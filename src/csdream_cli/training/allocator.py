@@ -37,12 +37,9 @@ def _glibc() -> ctypes.CDLL | None:
         return None
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        version = ctypes.c_char_p
-        libc.gnu_get_libc_version.restype = version
-        libc.gnu_get_libc_version()
-    except (OSError, AttributeError):  # not glibc (musl has no gnu_get_libc_version)
+    except OSError:
         return None
-    return libc
+    return libc if hasattr(libc, "gnu_get_libc_version") else None  # musl has no gnu_get_libc_version
 
 
 def keep_freed_memory() -> bool:

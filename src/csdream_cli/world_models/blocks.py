@@ -1,12 +1,14 @@
 """Network building blocks shared by every world model and the actor-critic (DreamerV3 v1).
 
 * :class:`LayerNorm` (eps 1e-3, float32 statistics like v1 ``Norm``) and :func:`norm_silu`, the
-  fused ``SiLU(LayerNorm(x))`` every block uses (it keeps one activation instead of three for backward),
+  fused ``SiLU(LayerNorm(x))`` every block uses (it keeps its input for backward, not also the
+  normalised values),
 * :class:`DenseNormAct`: ``Linear`` without bias + LayerNorm + SiLU, and :class:`MLP` of them,
 * :class:`LayerNormGRUCell`: the v1 GRU (``Linear([h, x] -> 3 deter)`` + LN, ``update - 1`` bias),
   its LayerNorm and gates fused the same way (backward recomputes them from the Linear's output),
 * :class:`ConvEncoder` / :class:`ConvDecoder`: stride-2 k=4 (transposed) convolutions down to /
-  up from 4x4 (v1 ``minres 4``), channels ``depth * 2**i``,
+  up from 4x4 (v1 ``minres 4``), channels ``depth * 2**i``; a conv's input is recomputed in
+  backward (:class:`RecomputedConvInputs`),
 * the v1 initialisers: truncated normal with fan-avg scaling for hidden layers, uniform with an
   ``outscale`` for output layers (``outscale 0`` = zeros).
 """
@@ -97,8 +99,8 @@ class _LayerNormSiLU(torch.autograd.Function):
 
     Unfused, autograd keeps three tensors of ``x``'s size per block: LayerNorm's input, SiLU's
     input (the normalised values) and SiLU's output (kept by the next layer). Here the normalised
-    values are recomputed in backward from ``x`` (one LayerNorm pass), which cuts the activation
-    memory of the conv stacks and MLPs by a third, and backward works in a single x-sized buffer.
+    values are recomputed in backward from ``x`` (one LayerNorm pass), so two remain, and backward
+    works in a single x-sized buffer.
     The arithmetic is ATen's own ``native_layer_norm`` / ``silu_backward`` /
     ``native_layer_norm_backward``, so values and gradients match the unfused modules.
     """
@@ -199,7 +201,7 @@ class LayerNormGRUCell(nn.Module):
 
     def forward(self, x: Tensor, deter: Tensor) -> Tensor:
         pre = self.linear(torch.cat([deter.to(x.dtype), x], -1))
-        if _fusable(self.norm, pre) and deter.dtype == torch.promote_types(pre.dtype, torch.float32):
+        if _fusable(self.norm, pre) and deter.dtype == pre.dtype:
             return _LayerNormGRUGates.apply(pre, self.norm.weight, self.norm.bias, self.norm.eps, deter)
         return _gru_gates(self.norm(pre).float(), deter)
 
@@ -226,14 +228,14 @@ class _LayerNormGRUGates(torch.autograd.Function):
         parts, mean, rstd = torch.native_layer_norm(pre, (pre.shape[-1],), weight, bias, eps)
         ctx.save_for_backward(pre, weight, bias, mean, rstd, deter)
         ctx.eps = eps
-        return _gru_gates(parts.to(deter.dtype), deter)  # the gates in the state's precision (float32)
+        return _gru_gates(parts, deter)
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad: Tensor):  # type: ignore[override]
         pre, weight, bias, mean, rstd, deter = ctx.saved_tensors
         shape = (pre.shape[-1],)
-        parts = torch.native_layer_norm(pre, shape, weight, bias, ctx.eps)[0].to(deter.dtype)
+        parts = torch.native_layer_norm(pre, shape, weight, bias, ctx.eps)[0]
         r, c, u = parts.chunk(3, -1)
         reset = torch.sigmoid(r)
         cand = torch.tanh(reset * c)
@@ -246,7 +248,7 @@ class _LayerNormGRUGates(torch.autograd.Function):
             grad * (cand - deter) * update * (1.0 - update),  # d / d u
         ], -1)
         grad_pre, grad_weight, grad_bias = torch.ops.aten.native_layer_norm_backward(
-            grad_parts.to(pre.dtype), pre, shape, mean, rstd, weight, bias, list(ctx.needs_input_grad[:3])
+            grad_parts, pre, shape, mean, rstd, weight, bias, list(ctx.needs_input_grad[:3])
         )
         return grad_pre, grad_weight, grad_bias, None, grad_deter if ctx.needs_input_grad[4] else None
 
@@ -303,7 +305,7 @@ class RecomputedConvInputs:
         """SiLU(LayerNorm over the channels) of an NCHW tensor, noted for recomputation when fused."""
         nhwc = x.permute(0, 2, 3, 1)
         out = norm_silu(norm, nhwc).permute(0, 3, 1, 2)
-        if out.grad_fn is not None and type(out.grad_fn).__name__ == "PermuteBackward0" and _fused(out):
+        if _fusable(norm, nhwc):  # the fused block keeps nhwc: the recipe costs no memory
             self._recipes[_tensor_key(out)] = (nhwc, norm.weight, norm.bias, norm.eps)
         return out
 
@@ -328,12 +330,6 @@ class _Recipe:
 
     def __init__(self, recipe: tuple) -> None:
         self.recipe = recipe
-
-
-def _fused(out: Tensor) -> bool:
-    """Was ``out`` (a permuted view) produced by the fused block (not the unfused fallback)?"""
-    parent = out.grad_fn.next_functions[0][0] if out.grad_fn is not None else None
-    return parent is not None and type(parent).__name__ == "_LayerNormSiLUBackward"
 
 
 class ConvEncoder(nn.Module):
