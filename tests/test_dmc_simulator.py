@@ -9,7 +9,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # must precede any dm_control import
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -173,19 +172,29 @@ def test_faithful_rendering_is_the_stock_suite():
         env.close()
 
 
-def test_fast_rendering_is_several_times_faster_than_faithful():
-    rates = {}
+def test_fast_rendering_turns_off_what_software_gl_pays_most_for():
+    """What ``render_quality: fast`` changes. Its speed is a benchmark figure, not a test:
+    ``csdream bench --preset walker_run_gb [--set simulator.render_quality=fast]`` prints the
+    environment's agent steps/s (README "Performance")."""
+    import mujoco
+
+    from csdream_cli.simulators.rendering import FAST_SLICES, FAST_STACKS
+
     for quality in ("faithful", "fast"):
-        env = build_simulator("dmc", {"task": "walker-run", "image_size": 64, "render_quality": quality})
+        env = build_simulator("dmc", {"task": "walker-run", "image_size": 32, "render_quality": quality})
         try:
+            model, flags = env.physics.model, env.renderer.scene.flags
+            fast = quality == "fast"
+            assert (model.vis.quality.offsamples == 0) == fast  # no multisampling
+            assert flags[mujoco.mjtRndFlag.mjRND_SHADOW] == (not fast)
+            assert flags[mujoco.mjtRndFlag.mjRND_REFLECTION] == (not fast)
+            assert (model.mat_reflectance.max() == 0) == fast
+            coarse = model.vis.quality.numslices <= FAST_SLICES and model.vis.quality.numstacks <= FAST_STACKS
+            assert coarse == fast
             env.reset(seed=0)
-            start = time.perf_counter()
-            for _ in range(15):
-                env.step(env.action_space.sample())
-            rates[quality] = 15 / (time.perf_counter() - start)
+            assert env.step(env.action_space.sample())[0].shape == (32, 32, 3)
         finally:
             env.close()
-    assert rates["fast"] > 2.5 * rates["faithful"], rates
 
 
 def test_the_static_task_list_is_the_installed_suite_and_validation_does_not_import_it():

@@ -23,6 +23,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..errors import ConfigError
+from .sequence_grads import linear
 
 #: LayerNorm epsilon of DreamerV3 v1 (``jax.nn.standardize(..., epsilon=1e-3)``).
 NORM_EPS = 1e-3
@@ -175,7 +176,7 @@ class DenseNormAct(nn.Module):
         init_normal_fan_avg_(self.linear.weight)
 
     def forward(self, x: Tensor) -> Tensor:
-        return norm_silu(self.norm, self.linear(x))
+        return norm_silu(self.norm, linear(x, self.linear.weight))
 
 
 class MLP(nn.Sequential):
@@ -200,7 +201,7 @@ class LayerNormGRUCell(nn.Module):
         init_normal_fan_avg_(self.linear.weight)
 
     def forward(self, x: Tensor, deter: Tensor) -> Tensor:
-        pre = self.linear(torch.cat([deter.to(x.dtype), x], -1))
+        pre = linear(torch.cat([deter.to(x.dtype), x], -1), self.linear.weight)
         if _fusable(self.norm, pre) and deter.dtype == pre.dtype:
             return _LayerNormGRUGates.apply(pre, self.norm.weight, self.norm.bias, self.norm.eps, deter)
         return _gru_gates(self.norm(pre).float(), deter)

@@ -19,6 +19,7 @@ from torch import Tensor, nn
 
 from .blocks import DenseNormAct, LayerNorm, LayerNormGRUCell, init_normal_fan_avg_, norm_silu, output_linear
 from .distributions import mode_one_hot, straight_through, unimix_probs
+from .sequence_grads import linear
 
 State = dict[str, Tensor]
 
@@ -50,7 +51,7 @@ class PosteriorTrunk(nn.Module):
 
     def forward(self, step_inputs: Tensor, embed_projection: Tensor) -> Tensor:
         """``[N, step_size]`` and ``[N, hidden]`` -> ``[N, hidden]``."""
-        pre = torch.addmm(embed_projection, step_inputs, self.step_weight.t())
+        pre = linear(step_inputs, self.step_weight, add=embed_projection)
         return norm_silu(self.norm, pre)
 
 
@@ -94,7 +95,7 @@ class LatentBranch(nn.Module):
 
     def _distribution(self, layer: nn.Linear, hidden: Tensor) -> tuple[Tensor, Tensor]:
         """Unimixed ``(log-probs, probs)`` ``[..., stoch, classes]`` (v1 ``_stats``)."""
-        raw = layer(hidden).reshape(*hidden.shape[:-1], self.stoch, self.classes)
+        raw = linear(hidden, layer.weight, layer.bias).reshape(*hidden.shape[:-1], self.stoch, self.classes)
         probs = unimix_probs(raw, self.unimix)
         return torch.log(probs), probs
 

@@ -31,6 +31,7 @@ from .base import Batch, WorldModel, WorldModelConfig
 from .blocks import output_linear, to_compute_dtype
 from .branch import LatentBranch, State, clip_action, expand_state, reset_where_first, stack_states, time_major
 from .distributions import categorical_entropy, categorical_kl, kl_balance, unimix_logits
+from .sequence_grads import SequenceWeightGradients
 
 #: State keys of the task-irrelevant branch (its branch keys with this prefix).
 C_PREFIX = "c_"
@@ -159,11 +160,12 @@ class CsRSSMWorldModel(WorldModel):
         s_projection = time_major(self.s_branch.obs_out.project_embed(embed))
         actions, firsts, resets = time_major(clip_action(action)), time_major(is_first), is_first.any(0).tolist()
         posts, hiddens = [], []
-        for t in range(length):
-            first = firsts[t] if resets[t] else None
-            state, hidden = self._filter(state, actions[t], c_projection[t], s_projection[t], first, initial)
-            posts.append(state)
-            hiddens.append(hidden)
+        with SequenceWeightGradients(self.c_branch, self.s_branch):  # one weight-gradient matmul per layer, not T
+            for t in range(length):
+                first = firsts[t] if resets[t] else None
+                state, hidden = self._filter(state, actions[t], c_projection[t], s_projection[t], first, initial)
+                posts.append(state)
+                hiddens.append(hidden)
         post = stack_states(posts)
         prior = {
             "deter": post["deter"],

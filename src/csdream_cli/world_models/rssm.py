@@ -19,6 +19,7 @@ from ..registry import Plugin
 from .base import Batch, WorldModel, WorldModelConfig
 from .branch import LatentBranch, State, clip_action, expand_state, reset_where_first, stack_states, time_major
 from .distributions import categorical_entropy, kl_balance
+from .sequence_grads import SequenceWeightGradients
 
 
 class RSSMConfig(WorldModelConfig):
@@ -81,9 +82,10 @@ class RSSMWorldModel(WorldModel):
         projection = time_major(self.branch.obs_out.project_embed(embed))
         actions, firsts, resets = time_major(clip_action(action)), time_major(is_first), is_first.any(0).tolist()
         posts = []
-        for t in range(length):
-            state = self._filter(state, actions[t], projection[t], firsts[t] if resets[t] else None, initial)
-            posts.append(state)
+        with SequenceWeightGradients(self.branch):  # one weight-gradient matmul per layer, not T
+            for t in range(length):
+                state = self._filter(state, actions[t], projection[t], firsts[t] if resets[t] else None, initial)
+                posts.append(state)
         post = stack_states(posts)
         prior = {"deter": post["deter"], "logit": self.branch.prior_logits(post["deter"])}
         return post, prior

@@ -1,0 +1,141 @@
+"""Weight gradients of a recurrent loop, computed once per sequence instead of once per step.
+
+The RSSM's observe loop applies the same Linear layers at each of the T = 64 time steps to only
+B = 16 rows. Autograd then computes each weight's gradient T times as a ``[in, 16] @ [16, out]``
+product -- a matmul with an inner size of 16 runs far below the machine's matmul throughput -- and
+adds the T results one by one (in bf16 under autocast, rounding at every add). The gradient of a
+weight is ``sum_t x_t^T dy_t`` whatever the order, so inside :class:`SequenceWeightGradients` the
+layers of the given modules record ``(x_t, dy_t)`` during backward, and once every step's backward
+has run (autograd's dependency count guarantees the order) one ``[in, T*B] @ [T*B, out]`` matmul
+forms the weight gradient. The input gradients ``dx_t = dy_t W`` stay per step, as the recurrence
+requires. This is an engineering change only: values and gradients are the same sums (up to
+floating-point summation order; under bf16 autocast the weight gradient is rounded once instead
+of at each of the T accumulations).
+
+Layers opt in by calling :func:`linear` instead of ``F.linear``; outside the context, without
+gradients, or while ``torch.compile`` traces, :func:`linear` is ``F.linear``.
+"""
+
+from __future__ import annotations
+
+import contextvars
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+_ACTIVE: contextvars.ContextVar[dict[int, _WeightSlot] | None] = contextvars.ContextVar(
+    "csdream_sequence_weight_gradients", default=None
+)
+
+
+class _WeightSlot:
+    """One weight inside one :class:`SequenceWeightGradients` block: its compute-dtype copies
+    (taps) and the ``(x_t, dy_t)`` pairs recorded by the steps' backward passes."""
+
+    __slots__ = ("weight", "taps", "inputs", "grads")
+
+    def __init__(self, weight: Tensor) -> None:
+        self.weight = weight
+        self.taps: dict[torch.dtype, Tensor] = {}
+        self.inputs: list[Tensor] = []
+        self.grads: list[Tensor] = []
+
+    def tap(self, dtype: torch.dtype) -> Tensor:
+        """The weight in ``dtype``, one autograd node for the whole loop."""
+        if dtype not in self.taps:
+            self.taps[dtype] = _WeightTap.apply(self.weight, dtype, self)
+        return self.taps[dtype]
+
+
+class _WeightTap(torch.autograd.Function):
+    """Identity (or the one cast to the compute dtype) whose backward is the weight gradient."""
+
+    @staticmethod
+    def forward(ctx, weight: Tensor, dtype: torch.dtype, slot: _WeightSlot) -> Tensor:  # type: ignore[override]
+        ctx.slot, ctx.weight_dtype = slot, weight.dtype
+        ctx.set_materialize_grads(False)
+        return weight.view_as(weight) if weight.dtype == dtype else weight.to(dtype)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad: Tensor | None):  # type: ignore[override]
+        slot = ctx.slot
+        if slot.inputs:
+            # runs after every step's backward: one matmul over all T*B recorded rows
+            inputs, grads = torch.cat(slot.inputs), torch.cat(slot.grads)
+            slot.inputs.clear()
+            slot.grads.clear()
+            weight_grad = torch.mm(grads.t(), inputs).to(ctx.weight_dtype)
+            grad = weight_grad if grad is None else grad.to(ctx.weight_dtype) + weight_grad
+        return grad, None, None
+
+
+class _DeferredLinear(torch.autograd.Function):
+    """``add + x @ W^T`` (``add``: a bias or any tensor broadcastable to the output) whose
+    backward returns ``dx`` and ``d add`` and records ``(x, dy)`` for the weight's tap."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, weight: Tensor, add: Tensor | None, slot: _WeightSlot) -> Tensor:  # type: ignore[override]
+        ctx.save_for_backward(x, weight)
+        ctx.slot = slot
+        ctx.add_shape = None if add is None else add.shape
+        with torch.autocast(x.device.type, enabled=False):  # the caller cast everything already
+            return torch.mm(x, weight.t()) if add is None else torch.addmm(add, x, weight.t())
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad: Tensor):  # type: ignore[override]
+        x, weight = ctx.saved_tensors
+        grad = grad.to(weight.dtype)
+        ctx.slot.inputs.append(x)
+        ctx.slot.grads.append(grad)
+        grad_x = torch.mm(grad, weight) if ctx.needs_input_grad[0] else None
+        grad_add = grad.sum_to_size(ctx.add_shape) if ctx.add_shape is not None and ctx.needs_input_grad[2] else None
+        return grad_x, None, grad_add, None
+
+
+class SequenceWeightGradients:
+    """Within ``with``: :func:`linear` calls on the weights of ``sources`` (modules, whose
+    parameters count, or weight tensors) defer their weight gradient to one matmul over every
+    step of the loop (see the module docstring).
+
+    Use it around a time loop only; a weight used outside the loop is unaffected.
+    """
+
+    def __init__(self, *sources: nn.Module | Tensor) -> None:
+        self._params: list[Tensor] = [
+            p for source in sources for p in (source.parameters() if isinstance(source, nn.Module) else [source])
+        ]
+        self._token: contextvars.Token | None = None
+
+    def __enter__(self) -> SequenceWeightGradients:
+        self._token = _ACTIVE.set({id(p): _WeightSlot(p) for p in self._params})
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        assert self._token is not None
+        _ACTIVE.reset(self._token)
+        self._token = None
+
+
+def linear(x: Tensor, weight: Tensor, bias: Tensor | None = None, add: Tensor | None = None) -> Tensor:
+    """``F.linear(x, weight, bias)`` (plus ``add``, e.g. a precomputed projection of other
+    inputs), with the weight gradient deferred inside :class:`SequenceWeightGradients`.
+
+    ``bias`` and ``add`` are alternatives: pass at most one of them.
+    """
+    assert bias is None or add is None, "pass a bias or an additive term, not both"
+    add = bias if add is None else add
+    slots = None if torch.compiler.is_compiling() else _ACTIVE.get()  # compiled code: plain F.linear
+    slot = None if slots is None else slots.get(id(weight))
+    if slot is None or not (torch.is_grad_enabled() and weight.requires_grad):
+        if add is None:
+            return F.linear(x, weight)
+        return F.linear(x, weight, bias) if bias is add else torch.addmm(add, x, weight.t())
+    device_type = x.device.type
+    dtype = torch.get_autocast_dtype(device_type) if torch.is_autocast_enabled(device_type) else weight.dtype
+    lead = x.shape[:-1]
+    out = _DeferredLinear.apply(
+        x.reshape(-1, x.shape[-1]).to(dtype), slot.tap(dtype), None if add is None else add.to(dtype), slot
+    )
+    return out.reshape(*lead, out.shape[-1])

@@ -1,0 +1,113 @@
+"""The observe loop's weight gradients are formed once per sequence, and equal per-step autograd's."""
+
+from __future__ import annotations
+
+import contextlib
+
+import pytest
+import torch
+import torch.nn.functional as F
+from torch.utils._python_dispatch import TorchDispatchMode
+
+from csdream_cli.world_models import csrssm, rssm
+from csdream_cli.world_models.sequence_grads import SequenceWeightGradients, linear
+
+from test_world_model_structure import B, T, make_batch, make_cs, make_rssm
+
+
+@pytest.fixture(autouse=True)
+def _single_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _gradients(model, batch, monkeypatch=None, module=None) -> dict[str, torch.Tensor]:
+    with contextlib.ExitStack() as stack:
+        if monkeypatch is not None:  # per-step autograd: the loop's context does nothing
+            stack.enter_context(monkeypatch.context())
+            monkeypatch.setattr(module, "SequenceWeightGradients", lambda *modules: contextlib.nullcontext())
+        model.zero_grad(set_to_none=True)
+        torch.manual_seed(1)  # the same straight-through samples in both runs
+        loss, _, _ = model.loss(batch)
+        loss.backward()
+    return {name: p.grad.clone() for name, p in model.named_parameters() if p.grad is not None}
+
+
+@pytest.mark.parametrize(("make", "module"), [(make_cs, csrssm), (make_rssm, rssm)], ids=["csrssm", "rssm"])
+def test_every_parameter_gets_the_gradient_per_step_autograd_gives(make, module, monkeypatch):
+    model, batch = make(), make_batch()
+    deferred = _gradients(model, batch)
+    per_step = _gradients(model, batch, monkeypatch, module)
+    assert deferred.keys() == per_step.keys()
+    for name in per_step:
+        torch.testing.assert_close(deferred[name], per_step[name], rtol=1e-5, atol=1e-7, msg=name)
+
+
+class _MatmulShapes(TorchDispatchMode):
+    def __init__(self) -> None:
+        super().__init__()
+        self.shapes: list[tuple[tuple[int, ...], tuple[int, ...]]] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        if func in (torch.ops.aten.mm.default, torch.ops.aten.addmm.default):
+            a, b = args[-2], args[-1]
+            self.shapes.append((tuple(a.shape), tuple(b.shape)))
+        return func(*args, **(kwargs or {}))
+
+
+def test_the_gru_weight_gradient_is_one_matmul_over_all_steps_not_one_per_step():
+    model, batch = make_cs(), make_batch()
+    loss, _, _ = model.loss(batch)
+    gru = model.s_branch.gru.linear.weight  # [3 deter, deter + hidden]
+    out_features, in_features = gru.shape
+    with _MatmulShapes() as recorded:
+        loss.backward()
+    weight_grad_products = [(a, b) for a, b in recorded.shapes if (a[0], b[-1]) == (out_features, in_features)]
+    assert weight_grad_products == [((out_features, B * T), (B * T, in_features))]
+    assert gru.grad is not None and gru.grad.abs().sum() > 0
+
+
+def test_linear_is_f_linear_outside_the_context_and_without_gradients():
+    torch.manual_seed(0)
+    layer = torch.nn.Linear(5, 3)
+    x = torch.randn(4, 5)
+    torch.testing.assert_close(linear(x, layer.weight, layer.bias), F.linear(x, layer.weight, layer.bias))
+    with SequenceWeightGradients(layer), torch.no_grad():
+        out = linear(x, layer.weight, layer.bias)
+    assert out.grad_fn is None
+    torch.testing.assert_close(out, F.linear(x, layer.weight, layer.bias))
+
+
+def test_a_deferred_recurrence_passes_gradcheck_in_float64():
+    torch.manual_seed(0)
+    weight = torch.randn(4, 4, dtype=torch.float64, requires_grad=True)
+    bias = torch.randn(4, dtype=torch.float64, requires_grad=True)
+    add = torch.randn(3, 2, 4, dtype=torch.float64, requires_grad=True)
+    h = torch.randn(2, 4, dtype=torch.float64, requires_grad=True)
+
+    def run(weight, bias, add, h):
+        outputs = []
+        with SequenceWeightGradients(weight, bias):
+            for t in range(3):
+                h = torch.tanh(linear(h, weight, bias) + linear(h, weight, add=add[t]))
+                outputs.append(h)
+        return torch.stack(outputs)
+
+    assert torch.autograd.gradcheck(run, (weight, bias, add, h))
+
+
+def test_under_autocast_the_deferred_layer_computes_in_bf16_like_f_linear():
+    torch.manual_seed(0)
+    layer = torch.nn.Linear(8, 6)
+    x = torch.randn(5, 8, requires_grad=True)
+    with torch.autocast("cpu", torch.bfloat16):
+        expected = F.linear(x, layer.weight, layer.bias)
+        with SequenceWeightGradients(layer):
+            out = linear(x, layer.weight, layer.bias)
+    assert out.dtype == expected.dtype == torch.bfloat16
+    torch.testing.assert_close(out, expected)
+    out.float().sum().backward()
+    assert layer.weight.grad.dtype == torch.float32
+    torch.testing.assert_close(layer.weight.grad, x.detach().sum(0).expand(6, 8), rtol=2e-2, atol=2e-2)
