@@ -259,3 +259,23 @@ def test_a_compiled_agent_trains_like_the_eager_one_and_saves_the_same_keys():
         assert compiled_metrics[key] == pytest.approx(eager_metrics[key], rel=1e-3, abs=1e-4), key
     for name, value in compiled.world_model.state_dict().items():  # the same update was applied
         torch.testing.assert_close(value, eager.world_model.state_dict()[name], rtol=1e-3, atol=1e-5)
+
+
+def test_the_critic_graph_is_built_after_the_actor_update_so_the_two_never_coexist(monkeypatch):
+    from csdream_cli.agent import agent as agent_module
+
+    agent = make_agent()
+    _, start = agent.train_world_model(make_batch())
+    seen = {}
+    original = agent_module.critic_loss
+
+    def recording_critic_loss(*args, **kwargs):
+        param = next(agent.actor.parameters())
+        seen["actor_steps"] = int(agent.actor_optimizer.state[param]["step"]) if param in agent.actor_optimizer.state else 0
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(agent_module, "critic_loss", recording_critic_loss)
+    metrics = agent.train_behavior(start)
+    assert seen["actor_steps"] == 1  # the actor had stepped (its graph freed) when the critic loss was built
+    assert list(metrics)[:2] == ["actor/loss", "actor/entropy"]
+    assert {"critic/loss", "actor/grad_norm", "critic/grad_norm"} <= metrics.keys()

@@ -140,6 +140,18 @@ class Agent:
         optimizer.zero_grad(set_to_none=True)
         return {f"{name}/grad_norm": norm}, bad
 
+    def _step_if_finite(
+        self, name: str, metrics: Metrics, loss: Tensor, optimizer: torch.optim.Optimizer, module: nn.Module,
+        grad_metrics: Metrics,
+    ) -> str | None:
+        """:meth:`_step` for a behaviour loss unless ``metrics[name/loss]`` is non-finite; returns
+        what was bad, if anything (the gradient norm goes to ``grad_metrics``)."""
+        if not math.isfinite(metrics[f"{name}/loss"]):
+            return f"{name}/loss"
+        step_metrics, bad = self._step(name, loss, optimizer, list(module.parameters()), self.cfg.ac_grad_clip)
+        grad_metrics.update(step_metrics)
+        return bad
+
     @staticmethod
     def _finish(metrics: Metrics, bad: str | None) -> Metrics:
         metrics["skipped_update"] = 0.0 if bad is None else 1.0
@@ -176,23 +188,20 @@ class Agent:
         ``deter``, ``stoch``, ``is_terminal``), then the slow-critic EMA."""
         wm, cfg = self.world_model, self.cfg
         start = {k: start_states[k].detach() for k in ("deter", "stoch", "is_terminal")}
+        with self._autocast(), frozen(wm, self.critic):
+            actor = actor_objective(wm, self.actor, self.critic, self.normalizer, start, cfg, self.reinforce)
+        metrics: Metrics = _to_floats(actor.metrics)
+        grad_metrics: Metrics = {}
+        # The actor's backward frees its graph before the critic's is built, so the update's peak
+        # memory holds one of the two graphs, not both. The critic loss reads only detached
+        # tensors of the imagination, so computing it after the actor's step changes no value.
+        bad = self._step_if_finite("actor", metrics, actor.loss, self.actor_optimizer, self.actor, grad_metrics)
         with self._autocast():
-            with frozen(wm, self.critic):
-                actor = actor_objective(wm, self.actor, self.critic, self.normalizer, start, cfg, self.reinforce)
             value_loss = critic_loss(self.critic, self.slow_critic, actor.features, actor.returns, actor.weight, cfg)
-        tensors = {**actor.metrics, "critic/loss": value_loss.detach()}
-        metrics: Metrics = _to_floats(tensors)
-        bad = None
-        for name, loss, optimizer, module in (
-            ("actor", actor.loss, self.actor_optimizer, self.actor),
-            ("critic", value_loss, self.critic_optimizer, self.critic),
-        ):
-            if not math.isfinite(metrics[f"{name}/loss"]):
-                bad = bad or f"{name}/loss"
-                continue
-            grad_metrics, step_bad = self._step(name, loss, optimizer, list(module.parameters()), cfg.ac_grad_clip)
-            metrics.update(grad_metrics)
-            bad = bad or step_bad
+        metrics["critic/loss"] = float(value_loss.detach())
+        critic_bad = self._step_if_finite("critic", metrics, value_loss, self.critic_optimizer, self.critic, grad_metrics)
+        bad = bad or critic_bad
+        metrics.update(grad_metrics)
         update_slow_critic(self.slow_critic, self.critic, self.counters["slow_critic_updates"], cfg)
         self.counters["slow_critic_updates"] += 1
         self.counters["behavior_updates" if bad is None else "behavior_skipped"] += 1
