@@ -73,21 +73,50 @@ def test_the_fused_backward_passes_gradcheck_in_float64():
     assert torch.autograd.gradcheck(lambda v, w, b: _LayerNormSiLU.apply(v, w, b, norm.eps), (x, norm.weight, norm.bias))
 
 
-def test_under_autocast_the_blocks_are_the_plain_modules():
-    from csdream_cli.world_models.blocks import LayerNormGRUCell, _gru_gates
-
+def test_under_autocast_the_dense_block_is_the_plain_modules():
     torch.manual_seed(0)
-    block, cell = DenseNormAct(16, 32), LayerNormGRUCell(32, 8)
-    x, deter = torch.randn(4, 16, requires_grad=True), torch.randn(4, 8)
+    block = DenseNormAct(16, 32)
+    x = torch.randn(4, 16, requires_grad=True)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         out = block(x)
         ref = F.silu(block.norm(block.linear(x)))
-        h = cell(out, deter)
-        ref_h = _gru_gates(cell.norm(cell.linear(torch.cat([deter.to(out.dtype), out], -1))).float(), deter)
-    assert out.dtype == ref.dtype == torch.bfloat16 and h.dtype == torch.float32
-    assert type(h.grad_fn).__name__ != "_LayerNormGRUGatesBackward"
+    assert out.dtype == ref.dtype == torch.bfloat16
+    assert type(out.grad_fn).__name__ != "_LayerNormSiLUBackward"
     torch.testing.assert_close(out, ref)
-    torch.testing.assert_close(h, ref_h)
+
+
+def test_under_cpu_autocast_the_fused_gru_runs_the_plain_kernels_and_keeps_less():
+    """bf16 Linear output, mixed-dtype LayerNorm, float32 gates and state: the same values and
+    gradients as the modules, while keeping only the bf16 Linear output and the state."""
+    from csdream_cli.world_models.blocks import LayerNormGRUCell, _gru_gates, _LayerNormGRUGates
+
+    torch.manual_seed(0)
+    cell = LayerNormGRUCell(32, 8)
+    with torch.no_grad():
+        cell.norm.weight.uniform_(0.5, 1.5)
+        cell.norm.bias.uniform_(-0.5, 0.5)
+    x, deter = torch.randn(4, 32, requires_grad=True), torch.randn(4, 8, requires_grad=True)
+    grad = torch.randn(4, 8)
+    results = []
+    for fused in (True, False):
+        x.grad = deter.grad = None
+        cell.zero_grad()
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            if fused:
+                h = cell(x.to(torch.bfloat16), deter)
+                assert type(h.grad_fn).__name__ == "_LayerNormGRUGatesBackward"
+            else:
+                h = _gru_gates(cell.norm(cell.linear(torch.cat([deter.to(torch.bfloat16), x.to(torch.bfloat16)], -1))).float(), deter)
+        assert h.dtype == torch.float32
+        h.backward(grad)
+        results.append([h.detach(), x.grad, deter.grad, *(p.grad for p in cell.parameters())])
+    for a, b in zip(*results):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    pre = torch.randn(256, 24, dtype=torch.bfloat16, requires_grad=True)
+    h = torch.randn(256, 8, requires_grad=True)
+    kept = _saved_bytes(lambda: _LayerNormGRUGates.apply(pre * 1.0, cell.norm.weight, cell.norm.bias, 1e-3, h * 1.0))
+    kept_unfused = _saved_bytes(lambda: _gru_gates(cell.norm(pre * 1.0).float(), h * 1.0))
+    assert 2 * kept < kept_unfused
 
 
 def _saved_bytes(fn) -> int:

@@ -202,9 +202,22 @@ class LayerNormGRUCell(nn.Module):
 
     def forward(self, x: Tensor, deter: Tensor) -> Tensor:
         pre = linear(torch.cat([deter.to(x.dtype), x], -1), self.linear.weight)
-        if _fusable(self.norm, pre) and deter.dtype == pre.dtype:
+        if _gru_fusable(self.norm, pre, deter):
             return _LayerNormGRUGates.apply(pre, self.norm.weight, self.norm.bias, self.norm.eps, deter)
         return _gru_gates(self.norm(pre).float(), deter)
+
+
+def _gru_fusable(norm: nn.LayerNorm, pre: Tensor, deter: Tensor) -> bool:
+    """:class:`_LayerNormGRUGates` applies: gradients are needed and either one dtype throughout,
+    or CPU autocast's: a low-precision Linear output with float32 LayerNorm weights and state.
+    (The plain path there is ATen's mixed-dtype LayerNorm, then the gates in float32: the fused
+    function runs exactly those kernels. CUDA autocast runs LayerNorm in float32 instead, so the
+    plain modules stay there.)"""
+    if not (torch.is_grad_enabled() and (pre.requires_grad or norm.weight.requires_grad or deter.requires_grad)):
+        return False
+    if pre.dtype == norm.weight.dtype == deter.dtype:
+        return True
+    return pre.device.type == "cpu" and norm.weight.dtype == deter.dtype == torch.float32 and pre.dtype == torch.bfloat16
 
 
 def _gru_gates(parts: Tensor, deter: Tensor) -> Tensor:
@@ -229,14 +242,14 @@ class _LayerNormGRUGates(torch.autograd.Function):
         parts, mean, rstd = torch.native_layer_norm(pre, (pre.shape[-1],), weight, bias, eps)
         ctx.save_for_backward(pre, weight, bias, mean, rstd, deter)
         ctx.eps = eps
-        return _gru_gates(parts, deter)
+        return _gru_gates(parts.to(deter.dtype), deter)  # under CPU autocast: bf16 parts, fp32 gates
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad: Tensor):  # type: ignore[override]
         pre, weight, bias, mean, rstd, deter = ctx.saved_tensors
         shape = (pre.shape[-1],)
-        parts = torch.native_layer_norm(pre, shape, weight, bias, ctx.eps)[0]
+        parts = torch.native_layer_norm(pre, shape, weight, bias, ctx.eps)[0].to(deter.dtype)
         r, c, u = parts.chunk(3, -1)
         reset = torch.sigmoid(r)
         cand = torch.tanh(reset * c)
@@ -249,7 +262,7 @@ class _LayerNormGRUGates(torch.autograd.Function):
             grad * (cand - deter) * update * (1.0 - update),  # d / d u
         ], -1)
         grad_pre, grad_weight, grad_bias = torch.ops.aten.native_layer_norm_backward(
-            grad_parts, pre, shape, mean, rstd, weight, bias, list(ctx.needs_input_grad[:3])
+            grad_parts.to(pre.dtype), pre, shape, mean, rstd, weight, bias, list(ctx.needs_input_grad[:3])
         )
         return grad_pre, grad_weight, grad_bias, None, grad_deter if ctx.needs_input_grad[4] else None
 
