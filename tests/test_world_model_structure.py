@@ -280,3 +280,27 @@ def test_supported_image_sizes_and_spaces():
         assert wm.action_size == 4 and wm.discrete_actions
     with pytest.raises(ConfigError, match="action space"):
         rssm.factory(rssm.RSSMConfig(), obs_shape=OBS, action_space=gymnasium.spaces.MultiBinary(3))
+
+
+@pytest.mark.parametrize("make", [make_cs, make_rssm], ids=["csrssm", "rssm"])
+def test_encoder_and_decoder_passes_in_chunks_of_frames_change_no_value_or_gradient(make):
+    """``cnn_chunk_frames`` only bounds buffer sizes: the CNNs see each frame independently."""
+    batch = make_batch()
+    results = []
+    for chunk in (0, 5):  # 16 frames: one pass, or chunks of 5, 5, 5, 1
+        model = make()
+        model.config.cnn_chunk_frames = chunk
+        passes = []
+        model.encoder.register_forward_hook(lambda m, args, out: passes.append(args[0].shape[0]))
+        model.decoder.register_forward_hook(lambda m, args, out: passes.append(args[0].shape[0]))
+        torch.manual_seed(1)
+        loss, metrics, _ = model.loss(batch)
+        loss.backward()
+        assert passes == ([B * T] * 2 if chunk == 0 else [5, 5, 5, 1] * 2)
+        results.append((metrics, {n: p.grad for n, p in model.named_parameters() if p.grad is not None}))
+    (m0, g0), (m1, g1) = results
+    for name in m0:
+        torch.testing.assert_close(m1[name], m0[name], rtol=1e-5, atol=1e-6, msg=name)
+    assert g0.keys() == g1.keys()
+    for name in g0:
+        torch.testing.assert_close(g1[name], g0[name], rtol=1e-5, atol=1e-6, msg=name)

@@ -92,6 +92,10 @@ class WorldModelConfig(PluginConfig):
     eps: float = Field(1e-8, gt=0.0, description="Adam epsilon of the world model")
     grad_clip: float = Field(1000.0, gt=0.0, description="global gradient-norm clip of the world model")
     reward_bins: int = Field(255, ge=2, description="two-hot bins of the reward head (symlog space, -20..20)")
+    cnn_chunk_frames: int = Field(
+        256, ge=0,
+        description="frames per encoder/decoder pass in the loss (0: all at once); same values, smaller buffers",
+    )
 
 
 def action_spec(action_space: gymnasium.spaces.Space) -> tuple[int, bool]:
@@ -174,14 +178,41 @@ class WorldModel(nn.Module, abc.ABC):
         return to_compute_dtype(torch.cat([state["deter"], state["stoch"].flatten(-2)], -1))
 
     def encode(self, image: Tensor) -> Tensor:
-        """CNN embedding of uint8 images ``[..., H, W, C]`` in one pass -> ``[..., E]``."""
+        """CNN embedding of uint8 images ``[..., H, W, C]`` -> ``[..., E]`` (in chunks of frames)."""
         lead = image.shape[:-3]
-        return self.encoder(image.reshape(-1, *image.shape[-3:])).reshape(*lead, -1)
+        frames = image.reshape(-1, *image.shape[-3:])
+        embeds = [self.encoder(chunk) for chunk in self._frame_chunks(frames)]
+        return (embeds[0] if len(embeds) == 1 else torch.cat(embeds)).reshape(*lead, -1)
+
+    def _frame_chunks(self, frames: Tensor) -> tuple[Tensor, ...]:
+        """``frames`` split along the first axis into ``cnn_chunk_frames`` pieces.
+
+        The CNNs treat frames independently (LayerNorm over channels, no batch statistics), so a
+        pass in chunks gives the same values and gradients. What it changes is memory: the
+        largest buffers of a size-S step ([1024, 32, 32, 32] floats, 134 MB, about ten per step)
+        become four times smaller, and they fragment glibc's heap less: with
+        ``train.keep_freed_memory`` the peak RSS of a csrssm fp32 step grew 2.39 -> 2.91 GiB over
+        six steps as 134 MB holes were split; with 256-frame chunks 2.42 -> 2.51 GiB, at the same speed.
+        """
+        size = self.config.cnn_chunk_frames
+        return frames.split(size) if 0 < size < frames.shape[0] else (frames,)
 
     def decode(self, features: Tensor) -> Tensor:
         """Mean image in ``[0, 1]`` pixel units from decoder features ``[..., F_dec]``."""
         lead = features.shape[:-1]
         return self.decoder(features.reshape(-1, features.shape[-1])).reshape(*lead, *self.obs_shape)
+
+    def _image_error(self, features: Tensor, image: Tensor) -> Tensor:
+        """``sum over pixels (decode(features) - image / 255)^2`` per frame ``[...]``."""
+        lead = image.shape[:-3]
+        feats = features.reshape(-1, features.shape[-1])
+        frames = image.reshape(-1, *image.shape[-3:])
+        sums = []
+        for f, x in zip(self._frame_chunks(feats), self._frame_chunks(frames)):
+            error = self.decoder(f) - x.float().div_(255.0)
+            sums.append(error.square().sum((-3, -2, -1)))
+            del error  # neither the target nor the reconstruction is kept for backward
+        return (sums[0] if len(sums) == 1 else torch.cat(sums)).reshape(lead)
 
     def reward(self, features: Tensor) -> TwoHot:
         """``p(r_t | h^s_t, s_t)`` from policy features."""
@@ -209,11 +240,7 @@ class WorldModel(nn.Module, abc.ABC):
         embed = self.encode(image)
         post, terms, metrics = self.latent_losses(embed, batch)
         features = self.policy_features(post)
-        target = image.float().div_(255.0)
-        error = self.decode(self.decoder_features(post)) - target
-        del target  # neither it nor the reconstruction is kept for backward: free them before the heads run
-        terms["wm/image"] = (cfg.image_scale, error.square().sum((-3, -2, -1)))
-        del error
+        terms["wm/image"] = (cfg.image_scale, self._image_error(self.decoder_features(post), image))
         terms["wm/reward"] = (cfg.reward_scale, -self.reward(features).log_prob(batch["reward"]))
         cont_target = 1.0 - batch["is_terminal"].float()
         terms["wm/cont"] = (cfg.cont_scale, -self.cont(features).log_prob(cont_target))

@@ -152,7 +152,7 @@ def norm_silu(norm: nn.LayerNorm, x: Tensor) -> Tensor:
 
 
 def _fusable(norm: nn.LayerNorm, x: Tensor) -> bool:
-    """The fused LayerNorm functions apply: gradients are needed, no autocast, one float dtype.
+    """:class:`_LayerNormSiLU` applies: gradients are needed, no autocast, one float dtype.
 
     Under autocast the plain modules run: CUDA autocast puts LayerNorm in float32, and on CPU the
     fused bf16 path measured slower (5.4 s vs 4.2 s per csrssm bf16 step: ATen's mixed bf16/fp32
