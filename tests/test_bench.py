@@ -19,6 +19,8 @@ def test_bench_prints_every_figure_and_a_json_line():
     assert result["flops"]["total"] == result["flops"]["world_model"] + result["flops"]["behavior"] > 0
     assert result["achieved_gflops"] > 0 and result["matmul_gflops"] > 0 and 0 < result["efficiency"]
     assert result["peak_rss_gib"] > 0 and result["replay"]["sample_s"] > 0 and result["env_agent_steps_per_s"] > 0
+    per_iteration = result["peak_rss_gib_per_iteration"]  # warm-up + timed, never decreasing
+    assert len(per_iteration) == 2 and 0 < per_iteration[0] <= per_iteration[1] <= result["peak_rss_gib"]
     assert result["env_steps_per_hour"] > 0 and 0 <= result["time_outside_updates"] <= 1
     assert result["parameters"]["world_model (total)"] > 0 and result["parameters"]["actor"] > 0
     replay = result["replay"]

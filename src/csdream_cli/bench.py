@@ -277,7 +277,7 @@ def run_benchmark(
     log(f"benchmarking {cfg.world_model.name} ({result['variant']}) {precision} on {torch_device}, "
         f"batch {cfg.train.batch_size}x{cfg.train.batch_length}, {torch.get_num_threads()} threads, "
         f"compile {'on' if cfg.agent.compile else 'off'}, allocator: {allocator}")
-    wm_times, beh_times, step_times, matmul_rates = [], [], [], []
+    wm_times, beh_times, step_times, matmul_rates, peak_after = [], [], [], [], []
     for i in range(warmup + iters):
         if i >= warmup:  # the hardware limit measured next to each step: both see the same machine load
             matmul_rates.append(matmul_gflops(precision, torch_device, iters=4))
@@ -293,9 +293,13 @@ def run_benchmark(
             wm_times.append(t1 - t0)
             beh_times.append(t2 - t1)
             step_times.append(t2 - t0)
+        peak_after.append(peak_rss_gib())
         log(f"  iteration {i + 1}/{warmup + iters}{' (warm-up)' if i < warmup else ''}: "
-            f"world model {t1 - t0:.2f} s, behaviour {t2 - t1:.2f} s")
+            f"world model {t1 - t0:.2f} s, behaviour {t2 - t1:.2f} s, peak RSS {peak_after[-1]:.2f} GiB")
     result["world_model_update"] = _stats(wm_times)
+    # peak RSS after each step (warm-up included): a value still rising at the end means memory
+    # that is not reused from step to step (allocator fragmentation, a leak)
+    result["peak_rss_gib_per_iteration"] = peak_after
     result["behavior_update"] = _stats(beh_times)
     result["train_step"] = _stats(step_times)
     result["peak_rss_gib"] = peak_rss_gib()
