@@ -203,7 +203,8 @@ class WorldModel(nn.Module, abc.ABC):
         return self.decoder(features.reshape(-1, features.shape[-1])).reshape(*lead, *self.obs_shape)
 
     def _image_error(self, features: Tensor, image: Tensor) -> Tensor:
-        """``sum over pixels (decode(features) - image / 255)^2`` per frame ``[...]``."""
+        """``sum over pixels (decode(features) - image / 255)^2`` per frame ``[...]``: the image term of
+        Eq. 4 (DreamerV3's MSE reconstruction loss), over :meth:`_frame_chunks` of frames."""
         lead = image.shape[:-3]
         feats = features.reshape(-1, features.shape[-1])
         frames = image.reshape(-1, *image.shape[-3:])
@@ -211,7 +212,7 @@ class WorldModel(nn.Module, abc.ABC):
         for f, x in zip(self._frame_chunks(feats), self._frame_chunks(frames)):
             error = self.decoder(f) - x.float().div_(255.0)
             sums.append(error.square().sum((-3, -2, -1)))
-            del error  # neither the target nor the reconstruction is kept for backward
+            del error  # the target and the reconstruction are freed here; square() keeps the error
         return (sums[0] if len(sums) == 1 else torch.cat(sums)).reshape(lead)
 
     def reward(self, features: Tensor) -> TwoHot:
