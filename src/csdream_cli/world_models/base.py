@@ -191,8 +191,8 @@ class WorldModel(nn.Module, abc.ABC):
         pass in chunks gives the same values and gradients. What it changes is memory: the
         largest buffers of a size-S step ([1024, 32, 32, 32] floats, 134 MB, about ten per step)
         become four times smaller, and they fragment glibc's heap less: with
-        ``train.keep_freed_memory`` the peak RSS of a csrssm fp32 step grew 2.39 -> 2.91 GiB over
-        six steps as 134 MB holes were split; with 256-frame chunks 2.42 -> 2.51 GiB, at the same speed.
+        ``train.keep_freed_memory`` the peak RSS of csrssm fp32 grew 2.52 -> 2.90 GiB over 30 steps
+        as 134 MB holes were split; with 256-frame chunks 2.42 -> 2.56 GiB, at the same speed.
         """
         size = self.config.cnn_chunk_frames
         return frames.split(size) if 0 < size < frames.shape[0] else (frames,)
