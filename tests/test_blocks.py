@@ -85,16 +85,24 @@ def test_under_autocast_the_dense_block_is_the_plain_modules():
     torch.testing.assert_close(out, ref)
 
 
-def test_under_cpu_autocast_the_fused_gru_runs_the_plain_kernels_and_keeps_less():
-    """bf16 Linear output, mixed-dtype LayerNorm, float32 gates and state: the same values and
-    gradients as the modules, while keeping only the bf16 Linear output and the state."""
-    from csdream_cli.world_models.blocks import LayerNormGRUCell, _gru_gates, _LayerNormGRUGates
+def _gru_cell(input_size: int, deter: int):
+    """A GRU cell whose LayerNorm has non-trivial gain and bias (seeded)."""
+    from csdream_cli.world_models.blocks import LayerNormGRUCell
 
     torch.manual_seed(0)
-    cell = LayerNormGRUCell(32, 8)
+    cell = LayerNormGRUCell(input_size, deter)
     with torch.no_grad():
         cell.norm.weight.uniform_(0.5, 1.5)
         cell.norm.bias.uniform_(-0.5, 0.5)
+    return cell
+
+
+def test_under_cpu_autocast_the_fused_gru_runs_the_plain_kernels_and_keeps_less():
+    """bf16 Linear output, mixed-dtype LayerNorm, float32 gates and state: the same values and
+    gradients as the modules, while keeping only the bf16 Linear output and the state."""
+    from csdream_cli.world_models.blocks import _gru_gates, _LayerNormGRUGates
+
+    cell = _gru_cell(32, 8)
     x, deter = torch.randn(4, 32, requires_grad=True), torch.randn(4, 8, requires_grad=True)
     grad = torch.randn(4, 8)
     results = []
@@ -180,13 +188,9 @@ def test_a_conv_stack_keeps_one_activation_per_stage_and_gets_the_same_gradients
 
 
 def test_the_fused_gru_cell_matches_the_v1_gates_and_keeps_only_the_linear_output():
-    from csdream_cli.world_models.blocks import LayerNormGRUCell, _gru_gates, _LayerNormGRUGates
+    from csdream_cli.world_models.blocks import _gru_gates, _LayerNormGRUGates
 
-    torch.manual_seed(0)
-    cell = LayerNormGRUCell(12, 16)
-    with torch.no_grad():
-        cell.norm.weight.uniform_(0.5, 1.5)
-        cell.norm.bias.uniform_(-0.5, 0.5)
+    cell = _gru_cell(12, 16)
     x, deter = torch.randn(32, 12, requires_grad=True), torch.randn(32, 16, requires_grad=True)
     grad = torch.randn(32, 16)
     out = cell(x, deter)

@@ -297,12 +297,12 @@ def run_benchmark(
         log(f"  iteration {i + 1}/{warmup + iters}{' (warm-up)' if i < warmup else ''}: "
             f"world model {t1 - t0:.2f} s, behaviour {t2 - t1:.2f} s, peak RSS {peak_after[-1]:.2f} GiB")
     result["world_model_update"] = _stats(wm_times)
-    # peak RSS after each step (warm-up included): a value still rising at the end means memory
-    # that is not reused from step to step (allocator fragmentation, a leak)
-    result["peak_rss_gib_per_iteration"] = peak_after
     result["behavior_update"] = _stats(beh_times)
     result["train_step"] = _stats(step_times)
     result["peak_rss_gib"] = peak_rss_gib()
+    # after each step (warm-up included): a value still rising at the end means memory that is
+    # not reused from step to step (allocator fragmentation, a leak)
+    result["peak_rss_gib_per_iteration"] = peak_after
     if torch_device.type == "cuda":
         result["peak_gpu_memory_gib"] = torch.cuda.max_memory_allocated(torch_device) / 1024**3
     # FLOPs of one step, counted on the eager modules (the counter sees every matmul and conv).

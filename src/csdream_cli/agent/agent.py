@@ -141,16 +141,12 @@ class Agent:
         return {f"{name}/grad_norm": norm}, bad
 
     def _step_if_finite(
-        self, name: str, metrics: Metrics, loss: Tensor, optimizer: torch.optim.Optimizer, module: nn.Module,
-        grad_metrics: Metrics,
-    ) -> str | None:
-        """:meth:`_step` for a behaviour loss unless ``metrics[name/loss]`` is non-finite; returns
-        what was bad, if anything (the gradient norm goes to ``grad_metrics``)."""
-        if not math.isfinite(metrics[f"{name}/loss"]):
-            return f"{name}/loss"
-        step_metrics, bad = self._step(name, loss, optimizer, list(module.parameters()), self.cfg.ac_grad_clip)
-        grad_metrics.update(step_metrics)
-        return bad
+        self, name: str, loss_value: float, loss: Tensor, optimizer: torch.optim.Optimizer, module: nn.Module
+    ) -> tuple[dict[str, float], str | None]:
+        """:meth:`_step` for a behaviour loss, skipped (``name/loss`` is bad) if its value is non-finite."""
+        if not math.isfinite(loss_value):
+            return {}, f"{name}/loss"
+        return self._step(name, loss, optimizer, list(module.parameters()), self.cfg.ac_grad_clip)
 
     @staticmethod
     def _finish(metrics: Metrics, bad: str | None) -> Metrics:
@@ -191,17 +187,20 @@ class Agent:
         with self._autocast(), frozen(wm, self.critic):
             actor = actor_objective(wm, self.actor, self.critic, self.normalizer, start, cfg, self.reinforce)
         metrics: Metrics = _to_floats(actor.metrics)
-        grad_metrics: Metrics = {}
         # The actor's backward frees its graph before the critic's is built, so the update's peak
         # memory holds one of the two graphs, not both. The critic loss reads only detached
         # tensors of the imagination, so computing it after the actor's step changes no value.
-        bad = self._step_if_finite("actor", metrics, actor.loss, self.actor_optimizer, self.actor, grad_metrics)
+        actor_grads, bad = self._step_if_finite(
+            "actor", metrics["actor/loss"], actor.loss, self.actor_optimizer, self.actor
+        )
         with self._autocast():
             value_loss = critic_loss(self.critic, self.slow_critic, actor.features, actor.returns, actor.weight, cfg)
         metrics["critic/loss"] = float(value_loss.detach())
-        critic_bad = self._step_if_finite("critic", metrics, value_loss, self.critic_optimizer, self.critic, grad_metrics)
+        critic_grads, critic_bad = self._step_if_finite(
+            "critic", metrics["critic/loss"], value_loss, self.critic_optimizer, self.critic
+        )
         bad = bad or critic_bad
-        metrics.update(grad_metrics)
+        metrics.update({**actor_grads, **critic_grads})  # grad norms after the losses, as before
         update_slow_critic(self.slow_critic, self.critic, self.counters["slow_critic_updates"], cfg)
         self.counters["slow_critic_updates"] += 1
         self.counters["behavior_updates" if bad is None else "behavior_skipped"] += 1
