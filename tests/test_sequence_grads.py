@@ -111,3 +111,27 @@ def test_under_autocast_the_deferred_layer_computes_in_bf16_like_f_linear():
     out.float().sum().backward()
     assert layer.weight.grad.dtype == torch.float32
     torch.testing.assert_close(layer.weight.grad, x.detach().sum(0).expand(6, 8), rtol=2e-2, atol=2e-2)
+
+
+class _OpCounts(TorchDispatchMode):
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls: dict[str, int] = {}
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        name = func.overloadpacket.__name__
+        self.calls[name] = self.calls.get(name, 0) + 1
+        return func(*args, **(kwargs or {}))
+
+
+@pytest.mark.parametrize("make", [make_cs, make_rssm], ids=["csrssm", "rssm"])
+def test_the_embedding_gradient_of_the_observe_loop_is_one_stack_not_one_zero_filled_sequence_per_step(make):
+    model, batch = make(), make_batch()
+    loss, _, _ = model.loss(batch)
+    with _OpCounts() as counted:
+        loss.backward()
+    # indexing the [T, B, E] projection at every step would make T select_backward calls, each
+    # allocating and zeroing a whole [T, B, E] tensor, and T - 1 additions of them
+    assert counted.calls.get("select_backward", 0) == 0
+    assert counted.calls.get("stack", 0) >= 1
+    assert next(model.encoder.parameters()).grad.abs().sum() > 0

@@ -157,6 +157,16 @@ def time_major(x: Tensor) -> Tensor:
     return x.transpose(0, 1).contiguous()
 
 
+def time_steps(x: Tensor) -> tuple[Tensor, ...]:
+    """``[B, T, ...]`` -> the T steps ``[B, ...]`` of :func:`time_major`, as views.
+
+    ``unbind`` rather than indexing ``x[t]`` inside the loop: the backward of T indexings is T
+    zero-filled ``[T, B, ...]`` tensors added up (quadratic in T), the backward of one unbind is
+    one ``stack``.
+    """
+    return time_major(x).unbind(0)
+
+
 def expand_state(state: State, batch_size: int) -> State:
     """Broadcast a state with a leading axis of 1 to ``batch_size`` (views, no copies)."""
     return {k: v.expand(batch_size, *v.shape[1:]) for k, v in state.items()}

@@ -29,7 +29,16 @@ from torch import Tensor, nn
 from ..registry import Plugin
 from .base import Batch, WorldModel, WorldModelConfig
 from .blocks import output_linear, to_compute_dtype
-from .branch import LatentBranch, State, clip_action, expand_state, reset_where_first, stack_states, time_major
+from .branch import (
+    LatentBranch,
+    State,
+    clip_action,
+    expand_state,
+    reset_where_first,
+    stack_states,
+    time_major,
+    time_steps,
+)
 from .distributions import categorical_entropy, categorical_kl, kl_balance, unimix_logits
 from .sequence_grads import SequenceWeightGradients
 
@@ -156,8 +165,8 @@ class CsRSSMWorldModel(WorldModel):
         initial = self.initial(1)
         batch, length = is_first.shape
         state = expand_state(initial, batch) if state is None else {k: state[k] for k in initial}
-        c_projection = time_major(self.c_branch.obs_out.project_embed(embed))
-        s_projection = time_major(self.s_branch.obs_out.project_embed(embed))
+        c_projection = time_steps(self.c_branch.obs_out.project_embed(embed))
+        s_projection = time_steps(self.s_branch.obs_out.project_embed(embed))
         actions, firsts, resets = time_major(clip_action(action)), time_major(is_first), is_first.any(0).tolist()
         posts, hiddens = [], []
         with SequenceWeightGradients(self.c_branch, self.s_branch):  # one weight-gradient matmul per layer, not T

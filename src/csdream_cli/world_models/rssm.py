@@ -17,7 +17,16 @@ from torch import Tensor
 
 from ..registry import Plugin
 from .base import Batch, WorldModel, WorldModelConfig
-from .branch import LatentBranch, State, clip_action, expand_state, reset_where_first, stack_states, time_major
+from .branch import (
+    LatentBranch,
+    State,
+    clip_action,
+    expand_state,
+    reset_where_first,
+    stack_states,
+    time_major,
+    time_steps,
+)
 from .distributions import categorical_entropy, kl_balance
 from .sequence_grads import SequenceWeightGradients
 
@@ -79,7 +88,7 @@ class RSSMWorldModel(WorldModel):
         initial = self.initial(1)
         batch, length = is_first.shape
         state = expand_state(initial, batch) if state is None else {k: state[k] for k in initial}
-        projection = time_major(self.branch.obs_out.project_embed(embed))
+        projection = time_steps(self.branch.obs_out.project_embed(embed))
         actions, firsts, resets = time_major(clip_action(action)), time_major(is_first), is_first.any(0).tolist()
         posts = []
         with SequenceWeightGradients(self.branch):  # one weight-gradient matmul per layer, not T
