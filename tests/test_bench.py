@@ -6,6 +6,11 @@ import json
 import subprocess
 from pathlib import Path
 
+import pytest
+
+from csdream_cli import bench, simulators
+from csdream_cli.config import load_config
+
 TINY = str(Path(__file__).parent / "fixtures" / "tiny.yaml")
 
 
@@ -31,3 +36,17 @@ def test_bench_prints_every_figure_and_a_json_line():
     for label in ("train step", "FLOPs per step", "matmul GFLOP/s", "step efficiency", "peak RSS",
                   "environment agent steps/s", "env steps per hour", "replay of 3,000 steps", "allocator"):
         assert label in proc.stdout
+
+
+def test_without_env_steps_the_update_is_timed_without_building_the_simulator(monkeypatch):
+    # a GPU node without MuJoCo's renderer can still time the update: the spaces are declared
+    def no_simulator(*args, **kwargs):
+        raise AssertionError("the simulator was built")
+
+    monkeypatch.setattr(simulators, "make", no_simulator)
+    cfg = load_config(TINY)
+    data = bench.data_side(cfg.raw, TINY, env_steps=0, replay_steps=0, replay_memmap=False)
+    assert data["obs_shape"] == (16, 16, 3) and data["action_space"].shape == (1,)  # cartpole-balance
+    assert data["env_agent_steps_per_s"] is None and data["replay"] is None
+    with pytest.raises(AssertionError, match="the simulator was built"):
+        bench.data_side(cfg.raw, TINY, env_steps=5, replay_steps=0, replay_memmap=False)

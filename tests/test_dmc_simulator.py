@@ -200,9 +200,11 @@ def test_fast_rendering_turns_off_what_software_gl_pays_most_for():
 def test_the_static_task_list_is_the_installed_suite_and_validation_does_not_import_it():
     from dm_control import suite
 
-    from csdream_cli.simulators.dmc import SUITE_TASKS
+    from csdream_cli.simulators.dmc import SUITE_ACTION_DIMS, SUITE_TASKS
 
     assert SUITE_TASKS == {f"{domain}-{name}" for domain, name in suite.ALL_TASKS}
+    action_dims = {f"{domain}-{name}": suite.load(domain, name).action_spec().shape for domain, name in suite.ALL_TASKS}
+    assert {task: (dim,) for task, dim in SUITE_ACTION_DIMS.items()} == action_dims
     code = ("import sys; from csdream_cli.simulators.dmc import DMCConfig; DMCConfig(task='walker-run'); "
             "print('dm_control' in sys.modules)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
@@ -278,3 +280,19 @@ def test_simulate_writes_a_video_a_strip_and_the_run_info(tmp_path):
     assert info["distractor"] == "synthetic" and info["synthetic"] is True and info["seed"] == 3
     assert strip_indices(100) == sorted(set(strip_indices(100))) and len(strip_indices(100)) == 16
     assert strip_indices(100)[0] == 0 and strip_indices(100)[-1] == 99
+
+
+def test_the_declared_spaces_are_the_built_simulators_and_need_no_physics():
+    from csdream_cli.simulators.dmc import PLUGIN
+
+    params = DMCConfig(task="hopper-hop", image_size=32)
+    observation_space, action_space = PLUGIN.extra["spaces"](params)
+    env = build_simulator("dmc", params)
+    try:
+        assert observation_space == env.observation_space and action_space == env.action_space
+    finally:
+        env.close()
+    code = ("import sys; from csdream_cli.simulators.dmc import DMCConfig, declared_spaces; "
+            "print(declared_spaces(DMCConfig(task='walker-run'))[1].shape, 'dm_control' in sys.modules)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.stdout.strip() == "(6,) False", proc.stderr

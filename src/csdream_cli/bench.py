@@ -203,20 +203,28 @@ def data_side(cfg_data: dict[str, Any], source: str, env_steps: int, replay_step
     """The simulator's observation shape, action space and throughput, and the replay figures.
 
     Runs in a spawned child of :func:`run_benchmark` (MuJoCo's GL context and a filled replay
-    stay out of the train-step process).
+    stay out of the train-step process). With ``env_steps=0`` the simulator is not built where
+    its plugin declares its spaces (DMC does): the update can be timed on a machine without the
+    physics engine's renderer (a GPU node without EGL, say).
     """
+    from .simulators import declared_spaces
     from .simulators import make as make_simulator
     from .simulators.bench import time_random_steps
     from .training.evaluate import action_dim
 
     cfg = validate(cfg_data, source=source)
-    env = make_simulator(cfg, seed=0, split="train")
-    try:
-        space = env.action_space
-        obs_shape = tuple(int(v) for v in env.observation_space.shape)
-        rate = env_steps / time_random_steps(env, env_steps) if env_steps > 0 else None
-    finally:
-        env.close()
+    declared = declared_spaces(cfg) if env_steps == 0 else None
+    if declared is not None:
+        observation_space, space = declared
+        rate = None
+    else:
+        env = make_simulator(cfg, seed=0, split="train")
+        try:
+            observation_space, space = env.observation_space, env.action_space
+            rate = env_steps / time_random_steps(env, env_steps) if env_steps > 0 else None
+        finally:
+            env.close()
+    obs_shape = tuple(int(v) for v in observation_space.shape)
     replay = None
     if replay_steps > 0:
         replay = replay_figures(replay_steps, obs_shape, action_dim(space), cfg.train.batch_size,

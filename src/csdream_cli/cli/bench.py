@@ -18,7 +18,7 @@ def bench(
     device: str = typer.Option("auto", "--device", help="auto (CUDA when present) | cpu | cuda | cuda:N"),
     iters: int = typer.Option(3, "--iters", min=1, help="timed train steps"),
     warmup: int = typer.Option(1, "--warmup", min=0, help="untimed train steps first"),
-    env_steps: int = typer.Option(200, "--env-steps", min=0, help="random-policy agent steps to time the simulator (0: skip)"),
+    env_steps: int = typer.Option(200, "--env-steps", min=0, help="random-policy agent steps to time the simulator (0: skip; then the simulator is not even built where its plugin declares its spaces, as dmc does)"),
     threads: int = typer.Option(None, "--threads", help="torch threads (default: the preset's train.threads, else torch's choice)"),
     compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the networks (agent.compile)"),
     replay_steps: int = typer.Option(100_000, "--replay-steps", min=0,

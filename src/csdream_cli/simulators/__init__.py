@@ -19,7 +19,9 @@ from ..config.base import PluginConfig
 from ..errors import ConfigError
 from .base import DistractorSpec, Simulator, SimulatorSeeds
 
-__all__ = ["DistractorSpec", "Simulator", "SimulatorSeeds", "build_simulator", "make", "validate_params"]
+__all__ = [
+    "DistractorSpec", "Simulator", "SimulatorSeeds", "build_simulator", "declared_spaces", "make", "validate_params",
+]
 
 
 def validate_params(plugin: registry.Plugin, params: PluginConfig | Mapping[str, Any] | None, section: str) -> PluginConfig:
@@ -81,3 +83,14 @@ def make(cfg: Any, *, seed: int, split: str = "train") -> gym.Env:
         cfg.simulator.name, cfg.simulator.params, cfg.distractor.name, cfg.distractor.params,
         seed=seed, split=split,
     )
+
+
+def declared_spaces(cfg: Any) -> tuple[gym.Space, gym.Space] | None:
+    """``(observation_space, action_space)`` of the config's simulator as its plugin declares them
+    (``Plugin.extra["spaces"]``, see :mod:`.base`), without building it; ``None`` if the plugin
+    does not declare them for these parameters."""
+    plugin = registry.get("simulator", cfg.simulator.name)
+    spaces = plugin.extra.get("spaces")
+    if not callable(spaces):
+        return None
+    return spaces(validate_params(plugin, cfg.simulator.params, "simulator"))

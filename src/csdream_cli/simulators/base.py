@@ -23,6 +23,11 @@ for the clean benchmark) and draws physics randomness from ``seeds.physics`` and
 randomness from ``seeds.background_rng()``: two independent streams, different for the ``train``
 and ``eval`` splits. ``reset(seed=s)`` re-derives both streams with :meth:`SimulatorSeeds.derive`.
 The agent's exploration noise is the agent's own stream, not the simulator's.
+
+Optionally, ``Plugin.extra["spaces"]`` is a function ``spaces(params) -> (observation_space,
+action_space)`` (or ``None`` where they cannot be known without building the simulator): tools that
+need only the spaces (``csdream bench --env-steps 0``) then never start the physics engine or its
+renderer. It must agree with what the factory builds; the plugin's tests check that.
 """
 
 from __future__ import annotations

@@ -69,17 +69,40 @@ class DMCConfig(PluginConfig):
         return task
 
 
-#: ``suite.ALL_TASKS`` of dm_control 1.0 as ``domain-task`` (a test checks it against the installed suite).
-SUITE_TASKS: frozenset[str] = frozenset(
-    """acrobot-swingup acrobot-swingup_sparse ball_in_cup-catch cartpole-balance cartpole-balance_sparse
-    cartpole-swingup cartpole-swingup_sparse cartpole-three_poles cartpole-two_poles cheetah-run dog-fetch
-    dog-run dog-stand dog-trot dog-walk finger-spin finger-turn_easy finger-turn_hard fish-swim fish-upright
-    hopper-hop hopper-stand humanoid-run humanoid-run_pure_state humanoid-stand humanoid-walk humanoid_CMU-run
-    humanoid_CMU-stand humanoid_CMU-walk lqr-lqr_2_1 lqr-lqr_6_2 manipulator-bring_ball manipulator-bring_peg
-    manipulator-insert_ball manipulator-insert_peg pendulum-swingup point_mass-easy point_mass-hard
-    quadruped-escape quadruped-fetch quadruped-run quadruped-walk reacher-easy reacher-hard stacker-stack_2
-    stacker-stack_4 swimmer-swimmer15 swimmer-swimmer6 walker-run walker-stand walker-walk""".split()
-)
+#: ``suite.ALL_TASKS`` of dm_control 1.0 as ``domain-task`` -> the action dimension (a test checks
+#: both against the installed suite).
+SUITE_ACTION_DIMS: dict[str, int] = {
+    "acrobot-swingup": 1, "acrobot-swingup_sparse": 1, "ball_in_cup-catch": 2, "cartpole-balance": 1,
+    "cartpole-balance_sparse": 1, "cartpole-swingup": 1, "cartpole-swingup_sparse": 1,
+    "cartpole-three_poles": 1, "cartpole-two_poles": 1, "cheetah-run": 6, "dog-fetch": 38, "dog-run": 38,
+    "dog-stand": 38, "dog-trot": 38, "dog-walk": 38, "finger-spin": 2, "finger-turn_easy": 2,
+    "finger-turn_hard": 2, "fish-swim": 5, "fish-upright": 5, "hopper-hop": 4, "hopper-stand": 4,
+    "humanoid-run": 21, "humanoid-run_pure_state": 21, "humanoid-stand": 21, "humanoid-walk": 21,
+    "humanoid_CMU-run": 56, "humanoid_CMU-stand": 56, "humanoid_CMU-walk": 56, "lqr-lqr_2_1": 1,
+    "lqr-lqr_6_2": 2, "manipulator-bring_ball": 5, "manipulator-bring_peg": 5, "manipulator-insert_ball": 5,
+    "manipulator-insert_peg": 5, "pendulum-swingup": 1, "point_mass-easy": 2, "point_mass-hard": 2,
+    "quadruped-escape": 12, "quadruped-fetch": 12, "quadruped-run": 12, "quadruped-walk": 12,
+    "reacher-easy": 2, "reacher-hard": 2, "stacker-stack_2": 5, "stacker-stack_4": 5, "swimmer-swimmer15": 14,
+    "swimmer-swimmer6": 5, "walker-run": 6, "walker-stand": 6, "walker-walk": 6,
+}
+SUITE_TASKS: frozenset[str] = frozenset(SUITE_ACTION_DIMS)
+
+
+def observation_space(params: DMCConfig) -> gym.spaces.Box:
+    """Square RGB ``uint8`` frames of ``image_size``."""
+    return gym.spaces.Box(0, 255, (params.image_size, params.image_size, 3), np.uint8)
+
+
+def action_space(shape: tuple[int, ...]) -> gym.spaces.Box:
+    """Every suite action, rescaled to ``[-1, 1]`` (unbounded dimensions are passed through)."""
+    return gym.spaces.Box(-1.0, 1.0, shape, np.float32)
+
+
+def declared_spaces(params: DMCConfig) -> tuple[gym.spaces.Box, gym.spaces.Box] | None:
+    """The simulator's spaces without loading the task (``Plugin.extra["spaces"]``); ``None`` for
+    a task newer than :data:`SUITE_ACTION_DIMS`."""
+    dim = SUITE_ACTION_DIMS.get(params.task)
+    return None if dim is None else (observation_space(params), action_space((dim,)))
 
 
 def split_task(task: str) -> tuple[str, str]:
@@ -124,13 +147,12 @@ class DMCSimulator(Simulator):
         self.camera_id = params.camera if params.camera is not None else DEFAULT_CAMERAS.get(self.domain, 0)
         self.true_state_names = state_names(self.physics.model)
         self._setup_background()
-        size = params.image_size
-        self.observation_space = gym.spaces.Box(0, 255, (size, size, 3), np.uint8)
+        self.observation_space = observation_space(params)
         spec = self._env.action_spec()
         low, high = np.asarray(spec.minimum, np.float64), np.asarray(spec.maximum, np.float64)
         self._bounded = (np.abs(low) < _UNBOUNDED) & (np.abs(high) < _UNBOUNDED)
         self._low, self._high = np.where(self._bounded, low, -1.0), np.where(self._bounded, high, 1.0)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, spec.shape, np.float32)
+        self.action_space = action_space(spec.shape)
         self._background_rng = seeds.background_rng()
         self._reseed_gym_stream(seeds)
         self._env_steps = 0
@@ -309,5 +331,5 @@ PLUGIN = Plugin(
     factory=build,
     description="DeepMind Control Suite from pixels (any suite task), with distractor compositing",
     extra={"true_state": "physics.data.qpos and qvel, flattened (names: qpos/<joint>, qvel/<joint>)",
-           "action_space": "Box(-1, 1)"},
+           "action_space": "Box(-1, 1)", "spaces": declared_spaces},
 )

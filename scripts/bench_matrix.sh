@@ -1,0 +1,64 @@
+#!/usr/bin/env bash
+# The README's Performance matrix in one command: `csdream bench` of the train step (update only:
+# --env-steps 0 --replay-steps 0, so the simulator is not built) for both world models in fp32 and
+# bf16, plus on CUDA torch.compile and one-pass CNNs; one JSON line per run in OUT/bench.jsonl, each
+# run's full output in OUT/<name>.log, and a summary table at the end.
+#
+#   bash scripts/bench_matrix.sh                        # this machine (CUDA when present)
+#   DEVICE=cuda ITERS=10 WARMUP=3 OUT=bench-h100 bash scripts/bench_matrix.sh
+#
+# It calls `python -m csdream_cli`, so it also runs where csdream is importable but not installed
+# as a command (PYTHONPATH). A run that fails or passes RUN_TIMEOUT seconds is reported and skipped.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+PYTHON=${PYTHON:-python3}
+DEVICE=${DEVICE:-auto}
+PRESET=${PRESET:-walker_run_clean}
+OUT=${OUT:-bench-matrix}
+RUN_TIMEOUT=${RUN_TIMEOUT:-900}
+if [ "$DEVICE" = auto ]; then
+  DEVICE=$("$PYTHON" -c "import torch; print('cuda' if torch.cuda.is_available() else 'cpu')")
+fi
+case "$DEVICE" in
+  cuda*) ITERS=${ITERS:-10}; WARMUP=${WARMUP:-3} ;;
+  *) ITERS=${ITERS:-3}; WARMUP=${WARMUP:-1} ;;
+esac
+mkdir -p "$OUT"
+: > "$OUT/bench.jsonl"
+
+run() {  # name, then csdream bench arguments
+  local name=$1; shift
+  echo "== $name: csdream bench $*" >&2
+  if timeout "$RUN_TIMEOUT" "$PYTHON" -m csdream_cli bench --preset "$PRESET" --device "$DEVICE" \
+      --iters "$ITERS" --warmup "$WARMUP" --env-steps 0 --replay-steps 0 --json "$@" > "$OUT/$name.log" 2>&1; then
+    tail -n 1 "$OUT/$name.log" | "$PYTHON" -c "import json, sys; r = json.loads(sys.stdin.read()); r['run'] = '$name'; print(json.dumps(r))" >> "$OUT/bench.jsonl"
+  else
+    echo "   $name failed or timed out (exit $?); see $OUT/$name.log" >&2
+    tail -n 3 "$OUT/$name.log" >&2
+  fi
+}
+
+run csrssm-fp32 --world-model csrssm --precision fp32
+run csrssm-bf16 --world-model csrssm --precision bf16
+run rssm-fp32 --world-model rssm --precision fp32
+run rssm-bf16 --world-model rssm --precision bf16
+case "$DEVICE" in
+  cuda*)
+    run csrssm-bf16-compile --world-model csrssm --precision bf16 --compile
+    run csrssm-bf16-one-pass-cnn --world-model csrssm --precision bf16 --set world_model.cnn_chunk_frames=0
+    run rssm-bf16-compile --world-model rssm --precision bf16 --compile
+    ;;
+esac
+
+"$PYTHON" - "$OUT/bench.jsonl" <<'EOF'
+import json, sys
+rows = [json.loads(line) for line in open(sys.argv[1]) if line.strip()]
+print(f"{'run':28s} {'device':8s} {'step s':>8s} {'steps/s':>8s} {'WM s':>7s} {'beh s':>7s} {'eff':>6s} {'RSS GiB':>8s} {'GPU GiB':>8s}")
+for r in rows:
+    step = r["train_step"]["median_s"]
+    gpu = r.get("peak_gpu_memory_gib")
+    print(f"{r['run']:28s} {r['device']:8s} {step:8.3f} {1 / step:8.2f} {r['world_model_update']['median_s']:7.3f} "
+          f"{r['behavior_update']['median_s']:7.3f} {r['efficiency']:6.1%} {r['peak_rss_gib']:8.2f} "
+          f"{'-' if gpu is None else f'{gpu:.2f}':>8s}")
+print(f"({len(rows)} runs; JSON lines in {sys.argv[1]})")
+EOF
