@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The README's Performance matrix in one command: `csdream bench` of the train step (update only:
-# --env-steps 0 --replay-steps 0, so the simulator is not built) for both world models in fp32 and
+# --env-steps 0 --replay-steps 0, so the simulator is not built; with --op-breakdown) for both world models in fp32 and
 # bf16, plus on CUDA torch.compile and one-pass CNNs; one JSON line per run in OUT/bench.jsonl, each
 # run's full output in OUT/<name>.log, and a summary table at the end.
 #
@@ -30,7 +30,7 @@ run() {  # name, then csdream bench arguments
   local name=$1; shift
   echo "== $name: csdream bench $*" >&2
   if timeout "$RUN_TIMEOUT" "$PYTHON" -m csdream_cli bench --preset "$PRESET" --device "$DEVICE" \
-      --iters "$ITERS" --warmup "$WARMUP" --env-steps 0 --replay-steps 0 --json "$@" > "$OUT/$name.log" 2>&1; then
+      --iters "$ITERS" --warmup "$WARMUP" --env-steps 0 --replay-steps 0 --op-breakdown --json "$@" > "$OUT/$name.log" 2>&1; then
     tail -n 1 "$OUT/$name.log" | "$PYTHON" -c "import json, sys; r = json.loads(sys.stdin.read()); r['run'] = '$name'; print(json.dumps(r))" >> "$OUT/bench.jsonl"
   else
     echo "   $name failed or timed out (exit $?); see $OUT/$name.log" >&2
@@ -53,12 +53,15 @@ esac
 "$PYTHON" - "$OUT/bench.jsonl" <<'EOF'
 import json, sys
 rows = [json.loads(line) for line in open(sys.argv[1]) if line.strip()]
-print(f"{'run':28s} {'device':8s} {'step s':>8s} {'steps/s':>8s} {'WM s':>7s} {'beh s':>7s} {'eff':>6s} {'RSS GiB':>8s} {'GPU GiB':>8s}")
+print(f"{'run':28s} {'device':8s} {'step s':>8s} {'steps/s':>8s} {'WM s':>7s} {'beh s':>7s} {'eff':>6s} "
+      f"{'no-FLOP s':>9s} {'RSS GiB':>8s} {'GPU GiB':>8s}")
 for r in rows:
     step = r["train_step"]["median_s"]
     gpu = r.get("peak_gpu_memory_gib")
+    # time in ops without FLOPs in the op-by-op step (what caps the efficiency however fast matmuls run)
+    no_flop = sum(p["categories"]["no-FLOP ops"]["seconds"] for p in r["op_breakdown"]["phases"].values())
     print(f"{r['run']:28s} {r['device']:8s} {step:8.3f} {1 / step:8.2f} {r['world_model_update']['median_s']:7.3f} "
-          f"{r['behavior_update']['median_s']:7.3f} {r['efficiency']:6.1%} {r['peak_rss_gib']:8.2f} "
+          f"{r['behavior_update']['median_s']:7.3f} {r['efficiency']:6.1%} {no_flop:9.3f} {r['peak_rss_gib']:8.2f} "
           f"{'-' if gpu is None else f'{gpu:.2f}':>8s}")
 print(f"({len(rows)} runs; JSON lines in {sys.argv[1]})")
 EOF

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 from pathlib import Path
 
 import pytest
+import torch
 
 from csdream_cli import bench, simulators
 from csdream_cli.config import load_config
@@ -16,7 +18,7 @@ TINY = str(Path(__file__).parent / "fixtures" / "tiny.yaml")
 
 def test_bench_prints_every_figure_and_a_json_line():
     proc = subprocess.run(["csdream", "bench", "--preset", TINY, "--iters", "1", "--warmup", "1", "--env-steps", "20",
-                           "--replay-steps", "3000", "--json"], capture_output=True, text=True, timeout=300)
+                           "--replay-steps", "3000", "--op-breakdown", "--json"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     for key in ("world_model_update", "behavior_update", "train_step"):
@@ -33,6 +35,14 @@ def test_bench_prints_every_figure_and_a_json_line():
     # the filled ring holds the frames once: no copies beyond the frame and its few scalars
     assert replay["frame_bytes"] * 0.8 < replay["resident_bytes_per_step"] < replay["frame_bytes"] * 2 + 4096
     assert result["allocator"] in ("glibc, freed memory kept", "system default") and result["compile"] is False
+    # the op-by-op step: the same FLOPs as the counted step, split into categories per phase
+    phases = result["op_breakdown"]["phases"]
+    assert set(phases) == {"world model", "behaviour"}
+    assert sum(cat["flops"] for entry in phases.values() for cat in entry["categories"].values()) == result["flops"]["total"]
+    assert sum(cat["flops"] for cat in phases["world model"]["categories"].values()) == result["flops"]["world_model"]
+    assert phases["world model"]["categories"]["convolution"]["flops"] > 0
+    assert all(0 < entry["op_s"] <= entry["wall_s"] for entry in phases.values())
+    assert result["op_breakdown"]["top_ops"] and "where one step's time goes" in proc.stdout
     for label in ("train step", "FLOPs per step", "matmul GFLOP/s", "step efficiency", "peak RSS",
                   "environment agent steps/s", "env steps per hour", "replay of 3,000 steps", "allocator"):
         assert label in proc.stdout
@@ -50,3 +60,42 @@ def test_without_env_steps_the_update_is_timed_without_building_the_simulator(mo
     assert data["env_agent_steps_per_s"] is None and data["replay"] is None
     with pytest.raises(AssertionError, match="the simulator was built"):
         bench.data_side(cfg.raw, TINY, env_steps=5, replay_steps=0, replay_memmap=False)
+
+
+def test_the_op_timer_sorts_ops_into_categories_and_counts_the_flops_flop_counter_counts():
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from csdream_cli.op_timing import OpTimer
+
+    torch.manual_seed(0)
+    conv, linear = torch.nn.Conv2d(3, 4, 3), torch.nn.Linear(4 * 6 * 6, 5)
+
+    def step():
+        x = torch.randn(2, 3, 8, 8)
+        linear(torch.relu(conv(x)).flatten(1)).square().sum().backward()
+
+    timer = OpTimer(torch.device("cpu"))
+    with timer, timer.phase("step"):
+        step()
+    with FlopCounterMode(display=False) as counter:
+        step()
+    summary = timer.summary(top=3)
+    categories = summary["phases"]["step"]["categories"]
+    assert categories["convolution"]["calls"] == 2  # forward and backward
+    assert categories["matmul"]["calls"] >= 2 and categories["views"]["calls"] >= 1
+    assert categories["no-FLOP ops"]["calls"] >= 3 and categories["no-FLOP ops"]["flops"] == 0  # relu, square, sum, ...
+    assert sum(c["flops"] for c in categories.values()) == counter.get_total_flops() > 0
+    assert len(summary["top_ops"]) == 3 and summary["top_ops"][0]["seconds"] >= summary["top_ops"][-1]["seconds"]
+
+
+def test_the_bench_matrix_script_runs_both_world_models_in_both_precisions(tmp_path):
+    script = Path(__file__).parents[1] / "scripts" / "bench_matrix.sh"
+    env = {**os.environ, "PRESET": TINY, "ITERS": "1", "WARMUP": "0", "OUT": str(tmp_path), "DEVICE": "cpu"}
+    proc = subprocess.run(["bash", str(script)], capture_output=True, text=True, timeout=600, env=env)
+    assert proc.returncode == 0, proc.stderr
+    rows = [json.loads(line) for line in (tmp_path / "bench.jsonl").read_text().splitlines()]
+    assert [r["run"] for r in rows] == ["csrssm-fp32", "csrssm-bf16", "rssm-fp32", "rssm-bf16"]
+    assert [(r["world_model"], r["precision"]) for r in rows] == [
+        ("csrssm", "fp32"), ("csrssm", "bf16"), ("rssm", "fp32"), ("rssm", "bf16")]
+    assert all(r["env_agent_steps_per_s"] is None and "op_breakdown" in r for r in rows)
+    assert "(4 runs; JSON lines in" in proc.stdout and "csrssm-bf16" in proc.stdout

@@ -252,8 +252,13 @@ def run_benchmark(
     compile: bool = False,
     replay_steps: int = 100_000,
     replay_memmap: bool = False,
+    op_breakdown: bool = False,
 ) -> dict[str, Any]:
-    """Measure everything ``csdream bench`` prints; returns it as one dict."""
+    """Measure everything ``csdream bench`` prints; returns it as one dict.
+
+    ``op_breakdown``: one more step under :class:`~csdream_cli.op_timing.OpTimer`, whose summary
+    (time, calls and GFLOP/s per op category and the slowest ops) is ``result["op_breakdown"]``.
+    """
     from gymnasium.spaces import Discrete
 
     from .training.allocator import keep_freed_memory
@@ -321,6 +326,17 @@ def run_benchmark(
         agent.train_behavior(start)
     total_flops = counter.get_total_flops()
     result["flops"] = {"world_model": wm_flops, "behavior": total_flops - wm_flops, "total": total_flops}
+    if op_breakdown:
+        from .op_timing import OpTimer
+
+        log("timing one more step op by op (--op-breakdown)")
+        timer = OpTimer(torch_device)
+        with _eager(agent), timer:
+            with timer.phase("world model"):
+                _, start = agent.train_world_model(batch)
+            with timer.phase("behaviour"):
+                agent.train_behavior(start)
+        result["op_breakdown"] = timer.summary()
     step_s = result["train_step"]["median_s"]
     result["achieved_gflops"] = total_flops / step_s / 1e9
     result["matmul_gflops"] = statistics.median(matmul_rates)
@@ -388,6 +404,42 @@ def render(result: dict[str, Any], console) -> None:
     for name, count in result["parameters"].items():
         params.add_row(name, f"{count:,}")
     console.print(params)
+    if "op_breakdown" in result:
+        render_op_breakdown(result["op_breakdown"], console)
+
+
+def render_op_breakdown(breakdown: dict[str, Any], console) -> None:
+    """The ``--op-breakdown`` tables: time per op category and phase, then the slowest ops."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    table = Table(title="where one step's time goes (op by op, under the op timer)")
+    for column in ("phase", "category", "seconds", "share", "calls", "GFLOP/s"):
+        table.add_column(column, justify="left" if column in ("phase", "category") else "right")
+    for phase, entry in breakdown["phases"].items():
+        for category, cat in entry["categories"].items():
+            if cat["calls"]:
+                rate = cat["gflop_per_s"]
+                table.add_row(phase, category, f"{cat['seconds']:.3f}", f"{cat['seconds'] / entry['op_s']:.0%}",
+                              f"{cat['calls']:,}", "-" if rate is None else f"{rate:.0f}")
+        table.add_row(phase, "all ops", f"{entry['op_s']:.3f}", "100%", "", "")
+        table.add_row(phase, "wall (timer included)", f"{entry['wall_s']:.3f}", "", "", "", end_section=True)
+    console.print(table)
+    short = {"world model": "WM", "behaviour": "beh"}
+    dtypes = {"float32": "f32", "bfloat16": "bf16", "float16": "f16", "float64": "f64"}
+    top = Table(title="slowest ops (by op, dtype and input shapes)")
+    top.add_column("")
+    top.add_column("op", no_wrap=True)
+    top.add_column("dtype")
+    top.add_column("input shapes")
+    for column in ("ms", "calls", "GFLOP/s"):
+        top.add_column(column, justify="right")
+    for op in breakdown["top_ops"]:
+        rate = op["gflop_per_s"]
+        top.add_row(short.get(op["phase"], op["phase"]), op["op"], dtypes.get(op["dtype"], op["dtype"]),
+                    escape(op["shapes"]), f"{op['seconds'] * 1e3:.1f}", f"{op['calls']:,}",
+                    "-" if rate is None else f"{rate:.0f}")
+    console.print(top)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,0 +1,127 @@
+"""Where a train step's time goes, op by op (``csdream bench --op-breakdown``).
+
+:class:`OpTimer` is a ``TorchDispatchMode`` that times every ATen op run inside it, forward and
+backward, with ``time.perf_counter`` around the op (and a device synchronisation on each side on
+CUDA, so a GPU's figures are kernel time plus launch latency, one op at a time). Each op's FLOPs
+come from the formulas ``torch.utils.flop_counter`` uses, so the breakdown's FLOPs add up to the
+step's FLOP count and each category gets its own GFLOP/s.
+
+Why not ``torch.profiler``: on the 2-core VMs this project targets it charged 348-436 ms to single
+LayerNorm backward calls that take 27 ms when timed like this. The timer's own cost is a few
+microseconds per op, so the step runs slower under it; the table gives the sum of op times next to
+the wall time, and the difference is the timer's and Python's share.
+
+Categories: ``convolution`` (forward and backward), ``matmul`` (every other op with a FLOP formula:
+mm, addmm, bmm, ...), ``views`` (ops whose output aliases their input: no data moves), and
+``no-FLOP ops`` (element-wise, normalisation, reductions, copies, optimizer): the time the
+step's efficiency loses however fast the matmuls run.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import torch
+from torch.utils._python_dispatch import TorchDispatchMode
+from torch.utils.flop_counter import flop_registry
+
+CATEGORIES = ("convolution", "matmul", "no-FLOP ops", "views")
+
+
+def _shapes(args: tuple[Any, ...]) -> str:
+    """The shapes of an op's first three tensor arguments, e.g. ``16x512, 512x1536``."""
+    shapes = [tuple(a.shape) for a in args if isinstance(a, torch.Tensor)][:3]
+    return ", ".join("x".join(str(n) for n in shape) or "scalar" for shape in shapes)
+
+
+def _dtype(args: tuple[Any, ...]) -> str:
+    for a in args:
+        if isinstance(a, torch.Tensor):
+            return str(a.dtype).removeprefix("torch.")
+        if isinstance(a, (list, tuple)) and a and isinstance(a[0], torch.Tensor):
+            return str(a[0].dtype).removeprefix("torch.")
+    return ""
+
+
+class OpTimer(TorchDispatchMode):
+    """Times and FLOP-counts every ATen op inside, grouped by :meth:`phase`, op, dtype and shapes."""
+
+    def __init__(self, device: torch.device) -> None:
+        super().__init__()
+        self._cuda = device.type == "cuda"
+        self._device = device
+        self._phase = ""
+        #: (phase, op, dtype, shapes) -> [seconds, calls, flops, category]
+        self.records: dict[tuple[str, str, str, str], list[Any]] = {}
+        #: phase -> wall seconds under the timer
+        self.wall: dict[str, float] = {}
+
+    @contextmanager
+    def phase(self, name: str) -> Iterator[None]:
+        """Attribute the ops run inside to ``name`` (e.g. ``"world model"``) and time its wall clock."""
+        previous, self._phase = self._phase, name
+        if self._cuda:
+            torch.cuda.synchronize(self._device)
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            if self._cuda:
+                torch.cuda.synchronize(self._device)
+            self.wall[name] = self.wall.get(name, 0.0) + time.perf_counter() - start
+            self._phase = previous
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        if self._cuda:
+            torch.cuda.synchronize(self._device)
+        start = time.perf_counter()
+        out = func(*args, **kwargs)
+        if self._cuda:
+            torch.cuda.synchronize(self._device)
+        seconds = time.perf_counter() - start
+        packet = func.overloadpacket
+        flops = flop_registry[packet](*args, **kwargs, out_val=out) if packet in flop_registry else 0
+        name = packet.__name__
+        if "convolution" in name:
+            category = "convolution"
+        elif flops:
+            category = "matmul"
+        elif func.is_view:
+            category = "views"
+        else:
+            category = "no-FLOP ops"
+        key = (self._phase, name, _dtype(args), _shapes(args))
+        record = self.records.setdefault(key, [0.0, 0, 0, category])
+        record[0] += seconds
+        record[1] += 1
+        record[2] += flops
+        return out
+
+    def summary(self, top: int = 15) -> dict[str, Any]:
+        """Per phase: wall time, op-time sum and each category's time, calls, FLOPs and GFLOP/s;
+        and the ``top`` op groups by time."""
+        phases: dict[str, dict[str, Any]] = {}
+        for (phase, *_), (seconds, calls, flops, category) in self.records.items():
+            entry = phases.setdefault(phase, {
+                "wall_s": self.wall.get(phase, 0.0), "op_s": 0.0,
+                "categories": {c: {"seconds": 0.0, "calls": 0, "flops": 0} for c in CATEGORIES},
+            })
+            entry["op_s"] += seconds
+            cat = entry["categories"][category]
+            cat["seconds"] += seconds
+            cat["calls"] += calls
+            cat["flops"] += flops
+        for entry in phases.values():
+            for cat in entry["categories"].values():
+                cat["gflop_per_s"] = cat["flops"] / cat["seconds"] / 1e9 if cat["flops"] and cat["seconds"] else None
+        ranked = sorted(self.records.items(), key=lambda kv: -kv[1][0])[:top]
+        top_ops = [
+            {"phase": phase, "op": op, "dtype": dtype, "shapes": shapes, "seconds": seconds, "calls": calls,
+             "category": category, "gflop_per_s": flops / seconds / 1e9 if flops and seconds else None}
+            for (phase, op, dtype, shapes), (seconds, calls, flops, category) in ranked
+        ]
+        return {"phases": phases, "top_ops": top_ops}
