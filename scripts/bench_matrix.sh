@@ -31,7 +31,7 @@ run() {  # name, then csdream bench arguments
   echo "== $name: csdream bench $*" >&2
   if timeout "$RUN_TIMEOUT" "$PYTHON" -m csdream_cli bench --preset "$PRESET" --device "$DEVICE" \
       --iters "$ITERS" --warmup "$WARMUP" --env-steps 0 --replay-steps 0 --op-breakdown --json "$@" > "$OUT/$name.log" 2>&1; then
-    tail -n 1 "$OUT/$name.log" | "$PYTHON" -c "import json, sys; r = json.loads(sys.stdin.read()); r['run'] = '$name'; print(json.dumps(r))" >> "$OUT/bench.jsonl"
+    grep '^{' "$OUT/$name.log" | tail -n 1 | "$PYTHON" -c "import json, sys; r = json.loads(sys.stdin.read()); r['run'] = '$name'; print(json.dumps(r))" >> "$OUT/bench.jsonl"
   else
     echo "   $name failed or timed out (exit $?); see $OUT/$name.log" >&2
     tail -n 3 "$OUT/$name.log" >&2
