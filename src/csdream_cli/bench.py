@@ -405,41 +405,9 @@ def render(result: dict[str, Any], console) -> None:
         params.add_row(name, f"{count:,}")
     console.print(params)
     if "op_breakdown" in result:
-        render_op_breakdown(result["op_breakdown"], console)
+        from .op_timing import render_summary
 
-
-def render_op_breakdown(breakdown: dict[str, Any], console) -> None:
-    """The ``--op-breakdown`` tables: time per op category and phase, then the slowest ops."""
-    from rich.markup import escape
-    from rich.table import Table
-
-    table = Table(title="where one step's time goes (op by op, under the op timer)")
-    for column in ("phase", "category", "seconds", "share", "calls", "GFLOP/s"):
-        table.add_column(column, justify="left" if column in ("phase", "category") else "right")
-    for phase, entry in breakdown["phases"].items():
-        for category, cat in entry["categories"].items():
-            if cat["calls"]:
-                rate = cat["gflop_per_s"]
-                table.add_row(phase, category, f"{cat['seconds']:.3f}", f"{cat['seconds'] / entry['op_s']:.0%}",
-                              f"{cat['calls']:,}", "-" if rate is None else f"{rate:.0f}")
-        table.add_row(phase, "all ops", f"{entry['op_s']:.3f}", "100%", "", "")
-        table.add_row(phase, "wall (timer included)", f"{entry['wall_s']:.3f}", "", "", "", end_section=True)
-    console.print(table)
-    short = {"world model": "WM", "behaviour": "beh"}
-    dtypes = {"float32": "f32", "bfloat16": "bf16", "float16": "f16", "float64": "f64"}
-    top = Table(title="slowest ops (by op, dtype and input shapes)")
-    top.add_column("")
-    top.add_column("op", no_wrap=True)
-    top.add_column("dtype")
-    top.add_column("input shapes")
-    for column in ("ms", "calls", "GFLOP/s"):
-        top.add_column(column, justify="right")
-    for op in breakdown["top_ops"]:
-        rate = op["gflop_per_s"]
-        top.add_row(short.get(op["phase"], op["phase"]), op["op"], dtypes.get(op["dtype"], op["dtype"]),
-                    escape(op["shapes"]), f"{op['seconds'] * 1e3:.1f}", f"{op['calls']:,}",
-                    "-" if rate is None else f"{rate:.0f}")
-    console.print(top)
+        render_summary(result["op_breakdown"], console)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -167,6 +167,15 @@ def time_steps(x: Tensor) -> tuple[Tensor, ...]:
     return time_major(x).unbind(0)
 
 
+def observe_steps(action: Tensor, is_first: Tensor) -> tuple[tuple[Tensor, ...], list[Tensor | None]]:
+    """The observe loop's per-step inputs of a ``[B, T]`` batch: the clipped actions ``[B, A]``
+    and the ``is_first`` flags ``[B]``, ``None`` at a step where no sequence starts an episode
+    (no reset to apply). One host read of the flags for the whole sequence."""
+    resets = is_first.any(0).tolist()
+    firsts = [first if reset else None for first, reset in zip(time_steps(is_first), resets)]
+    return time_steps(clip_action(action)), firsts
+
+
 def expand_state(state: State, batch_size: int) -> State:
     """Broadcast a state with a leading axis of 1 to ``batch_size`` (views, no copies)."""
     return {k: v.expand(batch_size, *v.shape[1:]) for k, v in state.items()}

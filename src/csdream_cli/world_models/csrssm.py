@@ -30,14 +30,7 @@ from ..registry import Plugin
 from .base import Batch, WorldModel, WorldModelConfig
 from .blocks import output_linear, to_compute_dtype
 from .branch import (
-    LatentBranch,
-    State,
-    clip_action,
-    expand_state,
-    reset_where_first,
-    stack_states,
-    time_major,
-    time_steps,
+    LatentBranch, State, clip_action, expand_state, observe_steps, reset_where_first, stack_states, time_steps,
 )
 from .distributions import categorical_entropy, categorical_kl, kl_balance, unimix_logits
 from .sequence_grads import SequenceWeightGradients
@@ -163,16 +156,15 @@ class CsRSSMWorldModel(WorldModel):
         """:meth:`observe` plus the c-posterior hidden features ``[B, T, c_hidden]`` of
         ``(h^c_t, h^s_t, e_t)`` that q_xi reads (D.2)."""
         initial = self.initial(1)
-        batch, length = is_first.shape
+        batch = is_first.shape[0]
         state = expand_state(initial, batch) if state is None else {k: state[k] for k in initial}
         c_projection = time_steps(self.c_branch.obs_out.project_embed(embed))
         s_projection = time_steps(self.s_branch.obs_out.project_embed(embed))
-        actions, firsts, resets = time_major(clip_action(action)), time_major(is_first), is_first.any(0).tolist()
+        actions, firsts = observe_steps(action, is_first)
         posts, hiddens = [], []
         with SequenceWeightGradients(self.c_branch, self.s_branch):  # one weight-gradient matmul per layer, not T
-            for t in range(length):
-                first = firsts[t] if resets[t] else None
-                state, hidden = self._filter(state, actions[t], c_projection[t], s_projection[t], first, initial)
+            for prev_action, c_proj, s_proj, first in zip(actions, c_projection, s_projection, firsts):
+                state, hidden = self._filter(state, prev_action, c_proj, s_proj, first, initial)
                 posts.append(state)
                 hiddens.append(hidden)
         post = stack_states(posts)

@@ -18,14 +18,7 @@ from torch import Tensor
 from ..registry import Plugin
 from .base import Batch, WorldModel, WorldModelConfig
 from .branch import (
-    LatentBranch,
-    State,
-    clip_action,
-    expand_state,
-    reset_where_first,
-    stack_states,
-    time_major,
-    time_steps,
+    LatentBranch, State, clip_action, expand_state, observe_steps, reset_where_first, stack_states, time_steps,
 )
 from .distributions import categorical_entropy, kl_balance
 from .sequence_grads import SequenceWeightGradients
@@ -86,14 +79,14 @@ class RSSMWorldModel(WorldModel):
         self, embed: Tensor, action: Tensor, is_first: Tensor, state: State | None = None
     ) -> tuple[State, State]:
         initial = self.initial(1)
-        batch, length = is_first.shape
+        batch = is_first.shape[0]
         state = expand_state(initial, batch) if state is None else {k: state[k] for k in initial}
         projection = time_steps(self.branch.obs_out.project_embed(embed))
-        actions, firsts, resets = time_major(clip_action(action)), time_major(is_first), is_first.any(0).tolist()
+        actions, firsts = observe_steps(action, is_first)
         posts = []
         with SequenceWeightGradients(self.branch):  # one weight-gradient matmul per layer, not T
-            for t in range(length):
-                state = self._filter(state, actions[t], projection[t], firsts[t] if resets[t] else None, initial)
+            for prev_action, proj, first in zip(actions, projection, firsts):
+                state = self._filter(state, prev_action, proj, first, initial)
                 posts.append(state)
         post = stack_states(posts)
         prior = {"deter": post["deter"], "logit": self.branch.prior_logits(post["deter"])}
