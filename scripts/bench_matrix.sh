@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The README's Performance matrix in one command: `csdream bench` of the train step (update only:
 # --env-steps 0 --replay-steps 0, so the simulator is not built; with --op-breakdown) for both world models in fp32 and
-# bf16, plus on CUDA torch.compile and one-pass CNNs; one JSON line per run in OUT/bench.jsonl, each
+# bf16, plus on CUDA (csrssm first, the GPU target) the train step replayed as one CUDA graph,
+# torch.compile and one-pass CNNs; one JSON line per run in OUT/bench.jsonl, each
 # run's full output in OUT/<name>.log, and a summary table at the end.
 #
 #   bash scripts/bench_matrix.sh                        # this machine (CUDA when present)
@@ -38,15 +39,25 @@ run() {  # name, then csdream bench arguments
   fi
 }
 
-run csrssm-fp32 --world-model csrssm --precision fp32
-run csrssm-bf16 --world-model csrssm --precision bf16
-run rssm-fp32 --world-model rssm --precision fp32
-run rssm-bf16 --world-model rssm --precision bf16
 case "$DEVICE" in
-  cuda*)
-    run csrssm-bf16-compile --world-model csrssm --precision bf16 --compile
+  cuda*)  # the GPU target first (csrssm steps/s), the slow compiling runs last
+    run csrssm-bf16 --world-model csrssm --precision bf16
+    run csrssm-bf16-cuda-graph --world-model csrssm --precision bf16 --cuda-graph
+    run csrssm-fp32 --world-model csrssm --precision fp32
+    run csrssm-fp32-cuda-graph --world-model csrssm --precision fp32 --cuda-graph
+    run rssm-bf16-cuda-graph --world-model rssm --precision bf16 --cuda-graph
+    run rssm-fp32 --world-model rssm --precision fp32
+    run rssm-bf16 --world-model rssm --precision bf16
     run csrssm-bf16-one-pass-cnn --world-model csrssm --precision bf16 --set world_model.cnn_chunk_frames=0
+    run csrssm-bf16-compile --world-model csrssm --precision bf16 --compile
+    run csrssm-bf16-compile-cuda-graph --world-model csrssm --precision bf16 --compile --cuda-graph
     run rssm-bf16-compile --world-model rssm --precision bf16 --compile
+    ;;
+  *)
+    run csrssm-fp32 --world-model csrssm --precision fp32
+    run csrssm-bf16 --world-model csrssm --precision bf16
+    run rssm-fp32 --world-model rssm --precision fp32
+    run rssm-bf16 --world-model rssm --precision bf16
     ;;
 esac
 
@@ -60,8 +71,9 @@ for r in rows:
     gpu = r.get("peak_gpu_memory_gib")
     # time in ops without FLOPs in the op-by-op step (what caps the efficiency however fast matmuls run)
     no_flop = sum(p["categories"]["no-FLOP ops"]["seconds"] for p in r["op_breakdown"]["phases"].values())
-    print(f"{r['run']:28s} {r['device']:8s} {step:8.3f} {1 / step:8.2f} {r['world_model_update']['median_s']:7.3f} "
-          f"{r['behavior_update']['median_s']:7.3f} {r['efficiency']:6.1%} {no_flop:9.3f} {r['peak_rss_gib']:8.2f} "
-          f"{'-' if gpu is None else f'{gpu:.2f}':>8s}")
+    # a CUDA-graph replay times whole steps only
+    wm, beh = (f"{r[k]['median_s']:7.3f}" if r[k] else f"{'-':>7s}" for k in ("world_model_update", "behavior_update"))
+    print(f"{r['run']:28s} {r['device']:8s} {step:8.3f} {1 / step:8.2f} {wm} {beh} {r['efficiency']:6.1%} "
+          f"{no_flop:9.3f} {r['peak_rss_gib']:8.2f} {'-' if gpu is None else f'{gpu:.2f}':>8s}")
 print(f"({len(rows)} runs; JSON lines in {sys.argv[1]})")
 EOF

@@ -279,3 +279,85 @@ def test_the_critic_graph_is_built_after_the_actor_update_so_the_two_never_coexi
     assert seen["actor_steps"] == 1  # the actor had stepped (its graph freed) when the critic loss was built
     assert list(metrics)[:2] == ["actor/loss", "actor/entropy"]
     assert {"critic/loss", "actor/grad_norm", "critic/grad_norm"} <= metrics.keys()
+
+
+# Ops that make the host wait for the device (a value read back, or an output whose size depends
+# on data) or copy host data into a new tensor: none may run inside a train step, or it could
+# not be queued ahead of a GPU nor captured as a CUDA graph (agent.cuda_graph).
+HOST_SYNC_OPS = {"_local_scalar_dense", "lift_fresh", "nonzero", "masked_select", "_unique2", "unique_dim",
+                 "unique_consecutive", "_assert_async"}
+
+
+class HostSyncRecorder(torch.utils._python_dispatch.TorchDispatchMode):
+    def __init__(self) -> None:
+        super().__init__()
+        self.ops: list[str] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        if func.overloadpacket.__name__ in HOST_SYNC_OPS:
+            self.ops.append(func.overloadpacket.__name__)
+        return func(*args, **(kwargs or {}))
+
+
+def record_host_reads(monkeypatch) -> list[str]:
+    """Tensor -> host conversions that bypass the dispatcher on the CPU (tolist, numpy, cpu)."""
+    reads: list[str] = []
+    for name in ("tolist", "numpy", "cpu"):
+        original = getattr(torch.Tensor, name)
+
+        def recording(self, *args, _original=original, _name=name, **kwargs):
+            reads.append(_name)
+            return _original(self, *args, **kwargs)
+
+        monkeypatch.setattr(torch.Tensor, name, recording)
+    return reads
+
+
+@pytest.mark.parametrize("kind,variant,discrete,precision", [
+    (kind, "", discrete, precision) for kind in ("csrssm", "rssm")
+    for discrete, precision in ((False, "fp32"), (True, "fp32"), (False, "bf16"))
+] + [("csrssm", "no_mi", False, "fp32"), ("csrssm", "no_cd", False, "fp32")])
+def test_a_train_step_makes_no_host_sync_until_its_one_metrics_read(kind, variant, discrete, precision, monkeypatch):
+    space = gymnasium.spaces.Discrete(3) if discrete else BOX
+    agent = make_agent(kind, space=space, cfg=AgentConfig(**{**AGENT.model_dump(), "precision": precision}),
+                       **({"variant": variant} if variant else {}))
+    batch = make_batch(action_size=3 if discrete else 2, discrete=discrete)
+    agent.train_step(batch)  # Adam state exists, as in every later step
+    from csdream_cli.world_models import branch
+
+    # what the step does on a GPU: the observe loop applies the reset flags of every step
+    # rather than reading on the host at which steps any is set
+    monkeypatch.setattr(branch, "host_reads_are_free", lambda device: False)
+    reads = record_host_reads(monkeypatch)
+    with HostSyncRecorder() as recorder:
+        tensors = agent._train_step_tensors(batch)
+    assert recorder.ops == [] and reads == []
+    assert {"wm/loss", "wm/grad_norm", "actor/loss", "critic/loss", "critic/grad_norm"} <= tensors.keys()
+    with HostSyncRecorder() as recorder:
+        metrics = agent.train_step(batch)
+    assert recorder.ops == [] and reads == ["tolist"]  # the metrics, all at once
+    assert metrics["skipped_update"] == 0.0 and agent.counters["wm_updates"] == 2
+
+
+def test_a_step_skipped_on_the_device_leaves_parameters_and_adam_state_untouched():
+    from csdream_cli.agent.agent import _adam, _step_unless_skipped
+
+    param = torch.nn.Parameter(torch.ones(4))
+    optimizer = _adam([param], lr=0.1, eps=1e-8)
+    param.grad = torch.ones(4)
+    _step_unless_skipped(optimizer, torch.tensor(True))
+    before = (param.detach().clone(), {k: v.clone() for k, v in optimizer.state[param].items()})
+    param.grad = torch.full((4,), math.nan)
+    _step_unless_skipped(optimizer, torch.tensor(False))
+    assert torch.equal(param.detach(), before[0])
+    assert all(torch.equal(v, before[1][k]) for k, v in optimizer.state[param].items())  # moments and step count
+    assert not hasattr(optimizer, "found_inf")
+    param.grad = torch.ones(4)
+    _step_unless_skipped(optimizer, torch.tensor(True))
+    assert float(optimizer.state[param]["step"]) == 2.0 and not torch.equal(param.detach(), before[0])
+
+
+def test_cuda_graphs_without_a_cuda_device_are_a_config_error():
+    wm = make_agent().world_model
+    with pytest.raises(ConfigError, match="agent.cuda_graph needs a CUDA device, and this run uses cpu"):
+        Agent(wm, AgentConfig(**{**AGENT.model_dump(), "cuda_graph": True}), BOX, "cpu")

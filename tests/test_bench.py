@@ -35,6 +35,7 @@ def test_bench_prints_every_figure_and_a_json_line():
     # the filled ring holds the frames once: no copies beyond the frame and its few scalars
     assert replay["frame_bytes"] * 0.8 < replay["resident_bytes_per_step"] < replay["frame_bytes"] * 2 + 4096
     assert result["allocator"] in ("glibc, freed memory kept", "system default") and result["compile"] is False
+    assert result["cuda_graph"] is False
     # the op-by-op step: the same FLOPs as the counted step, split into categories per phase
     phases = result["op_breakdown"]["phases"]
     assert set(phases) == {"world model", "behaviour"}
@@ -46,6 +47,14 @@ def test_bench_prints_every_figure_and_a_json_line():
     for label in ("train step", "FLOPs per step", "matmul GFLOP/s", "step efficiency", "peak RSS",
                   "environment agent steps/s", "env steps per hour", "replay of 3,000 steps", "allocator"):
         assert label in proc.stdout
+
+
+def test_cuda_graphs_without_a_gpu_are_refused_in_one_line_before_anything_runs():
+    proc = subprocess.run(["csdream", "bench", "--preset", TINY, "--cuda-graph", "--device", "cpu"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip() == "error: --cuda-graph needs a CUDA device, and --device cpu resolved to cpu"
+    assert "measuring" not in proc.stdout
 
 
 def test_without_env_steps_the_update_is_timed_without_building_the_simulator(monkeypatch):

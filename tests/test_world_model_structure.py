@@ -244,6 +244,24 @@ def test_is_first_resets_to_the_learned_initial_state(make):
 
 
 @pytest.mark.parametrize("make", [make_rssm, make_cs])
+def test_resets_applied_at_every_step_as_on_a_gpu_change_nothing_where_no_episode_starts(make, monkeypatch):
+    from csdream_cli.world_models import branch
+
+    wm: WorldModel = make()
+    batch = make_batch()
+    batch["is_first"][0, 5] = True  # one sequence starts an episode mid-way; the other steps reset nothing
+    embed = wm.encode(batch["image"])
+    torch.manual_seed(3)
+    skipped, skipped_prior = wm.observe(embed, batch["action"], batch["is_first"])
+    monkeypatch.setattr(branch, "host_reads_are_free", lambda device: False)  # no host read of the flags
+    torch.manual_seed(3)
+    applied, applied_prior = wm.observe(embed, batch["action"], batch["is_first"])
+    for key in skipped:
+        assert torch.equal(skipped[key], applied[key]), key
+    assert torch.equal(skipped_prior["logit"], applied_prior["logit"])
+
+
+@pytest.mark.parametrize("make", [make_rssm, make_cs])
 def test_imagination_steps_only_the_task_relevant_branch(make):
     wm: WorldModel = make()
     state = wm.initial(B)

@@ -30,6 +30,7 @@ import torch
 
 from .config import resolve_dict, validate
 from .config.variants import apply_variant
+from .errors import ConfigError
 
 
 def peak_rss_gib() -> float:
@@ -253,11 +254,14 @@ def run_benchmark(
     replay_steps: int = 100_000,
     replay_memmap: bool = False,
     op_breakdown: bool = False,
+    cuda_graph: bool = False,
 ) -> dict[str, Any]:
     """Measure everything ``csdream bench`` prints; returns it as one dict.
 
     ``op_breakdown``: one more step under :class:`~csdream_cli.op_timing.OpTimer`, whose summary
     (time, calls and GFLOP/s per op category and the slowest ops) is ``result["op_breakdown"]``.
+    ``cuda_graph``: ``agent.cuda_graph``; the steps until the capture are extra warm-up, and only
+    whole train steps are timed (a replay has no world-model/behaviour split: those are None).
     """
     from gymnasium.spaces import Discrete
 
@@ -269,8 +273,12 @@ def run_benchmark(
     overrides = list(overrides or [])
     if compile:
         overrides.append("agent.compile=true")
+    if cuda_graph:
+        overrides.append("agent.cuda_graph=true")
     cfg = bench_config(preset, world_model, precision, overrides)
     torch_device = resolve_device(device)
+    if cfg.agent.cuda_graph and torch_device.type != "cuda":
+        raise ConfigError(f"--cuda-graph needs a CUDA device, and --device {device} resolved to {torch_device}")
     log(f"measuring the simulator and a replay of {replay_steps:,} steps in a child process")
     data = _in_child(data_side, cfg.raw, preset, env_steps, replay_steps, replay_memmap)
     if threads or cfg.train.threads:
@@ -283,7 +291,7 @@ def run_benchmark(
     result: dict[str, Any] = {
         "preset": preset, "world_model": cfg.world_model.name, "variant": getattr(cfg.world_model.params, "variant", ""),
         "precision": precision, "device": str(torch_device), "threads": torch.get_num_threads(),
-        "compile": cfg.agent.compile, "allocator": allocator,
+        "compile": cfg.agent.compile, "cuda_graph": cfg.agent.cuda_graph, "allocator": allocator,
         "batch": [cfg.train.batch_size, cfg.train.batch_length, *obs_shape], "iters": iters, "warmup": warmup,
     }
     result["parameters"] = parameter_counts(agent)
@@ -291,15 +299,25 @@ def run_benchmark(
         f"batch {cfg.train.batch_size}x{cfg.train.batch_length}, {torch.get_num_threads()} threads, "
         f"compile {'on' if cfg.agent.compile else 'off'}, allocator: {allocator}")
     wm_times, beh_times, step_times, matmul_rates, peak_after = [], [], [], [], []
+    if cfg.agent.cuda_graph:  # eager warm-up steps and the capture, before the requested warm-up
+        captures = 0
+        while not agent.cuda_graph_captured:
+            agent.train_step(batch)
+            captures += 1
+        log(f"  captured the train step as a CUDA graph after {captures} steps")
     for i in range(warmup + iters):
         if i >= warmup:  # the hardware limit measured next to each step: both see the same machine load
             matmul_rates.append(matmul_gflops(precision, torch_device, iters=4))
         _sync(torch_device)
         t0 = time.perf_counter()
-        _, start = agent.train_world_model(batch)
-        _sync(torch_device)
-        t1 = time.perf_counter()
-        agent.train_behavior(start)
+        if cfg.agent.cuda_graph:
+            agent.train_step(batch)
+            t1 = t0
+        else:
+            _, start = agent.train_world_model(batch)
+            _sync(torch_device)
+            t1 = time.perf_counter()
+            agent.train_behavior(start)
         _sync(torch_device)
         t2 = time.perf_counter()
         if i >= warmup:
@@ -307,10 +325,11 @@ def run_benchmark(
             beh_times.append(t2 - t1)
             step_times.append(t2 - t0)
         peak_after.append(peak_rss_gib())
+        split = "" if cfg.agent.cuda_graph else f"world model {t1 - t0:.2f} s, behaviour {t2 - t1:.2f} s, "
         log(f"  iteration {i + 1}/{warmup + iters}{' (warm-up)' if i < warmup else ''}: "
-            f"world model {t1 - t0:.2f} s, behaviour {t2 - t1:.2f} s, peak RSS {peak_after[-1]:.2f} GiB")
-    result["world_model_update"] = _stats(wm_times)
-    result["behavior_update"] = _stats(beh_times)
+            f"{split}step {t2 - t0:.2f} s, peak RSS {peak_after[-1]:.2f} GiB")
+    result["world_model_update"] = None if cfg.agent.cuda_graph else _stats(wm_times)
+    result["behavior_update"] = None if cfg.agent.cuda_graph else _stats(beh_times)
     result["train_step"] = _stats(step_times)
     result["peak_rss_gib"] = peak_rss_gib()
     # after each step (warm-up included): a value still rising at the end means memory that is
@@ -364,12 +383,14 @@ def render(result: dict[str, Any], console) -> None:
     from rich.markup import escape
     from rich.table import Table
 
-    compiled = ", compiled" if result.get("compile") else ""
+    compiled = (", compiled" if result.get("compile") else "") + (", CUDA graph" if result.get("cuda_graph") else "")
     table = Table(title=f"csdream bench: {result['world_model']} {result['precision']} on {result['device']}{compiled}")
     table.add_column("figure")
     table.add_column("value", justify="right")
     for key in ("world_model_update", "behavior_update", "train_step"):
         s = result[key]
+        if s is None:  # a CUDA-graph replay times whole steps only
+            continue
         table.add_row(escape(f"{key.replace('_', ' ')} (median [min, max])"), f"{s['median_s']:.3f} s [{s['min_s']:.3f}, {s['max_s']:.3f}]")
     f = result["flops"]
     table.add_row("FLOPs per step (world model / behaviour / total)",

@@ -26,6 +26,7 @@ from ..world_models.base import Batch, WorldModel, action_spec
 from ..world_models.branch import State
 from .behavior import Actor, actor_objective, critic_loss, make_critic, update_slow_critic
 from .config import AgentConfig
+from .cuda_graph import CapturedTrainStep
 from .returns import ReturnNormalizer
 
 Metrics = dict[str, Any]
@@ -45,14 +46,14 @@ def frozen(*modules: nn.Module) -> Iterator[None]:
             p.requires_grad_(True)
 
 
-def _adam(params: Iterable[nn.Parameter], lr: float, eps: float) -> torch.optim.Adam:
+def _adam(params: Iterable[nn.Parameter], lr: float, eps: float, capturable: bool = False) -> torch.optim.Adam:
     """Adam (betas 0.9/0.999, as optax's ``scale_by_adam``); the fused kernel -- one pass over
-    each parameter -- where the device supports it."""
+    each parameter -- where the device supports it. ``capturable``: steppable inside a CUDA graph."""
     param_list = list(params)
     try:
-        return torch.optim.Adam(param_list, lr=lr, eps=eps, fused=True)
+        return torch.optim.Adam(param_list, lr=lr, eps=eps, fused=True, capturable=capturable)
     except RuntimeError:
-        return torch.optim.Adam(param_list, lr=lr, eps=eps)
+        return torch.optim.Adam(param_list, lr=lr, eps=eps, capturable=capturable)
 
 
 def _to_floats(metrics: dict[str, Tensor]) -> dict[str, float]:
@@ -65,6 +66,30 @@ def _to_floats(metrics: dict[str, Tensor]) -> dict[str, float]:
 
 def _first_nonfinite(metrics: dict[str, float], names: list[str]) -> str | None:
     return next((name for name in names if not math.isfinite(metrics[name])), None)
+
+
+def _all_finite(values: Iterable[Tensor]) -> Tensor:
+    """0-d bool tensor: every value is finite (computed on the device, no sync)."""
+    return torch.isfinite(torch.stack([v.detach().float().reshape(()) for v in values])).all()
+
+
+def _step_unless_skipped(optimizer: torch.optim.Optimizer, ok: Tensor) -> None:
+    """``optimizer.step()`` where ``ok`` (0-d bool) is true; where it is false, parameters and Adam
+    state (moments and step count) stay as they were.
+
+    The decision is taken on the device: the fused Adam kernel reads ``found_inf`` (the hook
+    ``torch.amp.GradScaler`` uses) and returns before touching anything, and ``_fused_adam``
+    takes the step count back. No host sync, so a whole train step can be queued ahead of the
+    GPU or captured as one CUDA graph. An optimiser without that kernel syncs once instead.
+    """
+    if optimizer.defaults.get("fused") and ok.device.type in ("cpu", "cuda"):
+        optimizer.found_inf = (~ok).float()  # type: ignore[attr-defined]
+        try:
+            optimizer.step()
+        finally:
+            del optimizer.found_inf  # type: ignore[attr-defined]
+    elif bool(ok):
+        optimizer.step()
 
 
 class Agent:
@@ -101,16 +126,27 @@ class Agent:
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.normalizer = ReturnNormalizer(cfg.retnorm_decay, cfg.retnorm_limit, cfg.retnorm_low, cfg.retnorm_high)
         self.normalizer.to(self.device)
+        if cfg.cuda_graph and self.device.type != "cuda":
+            raise ConfigError(
+                f"agent.cuda_graph needs a CUDA device, and this run uses {self.device}; "
+                "set agent.cuda_graph=false or train with --device cuda"
+            )
         wm_cfg = world_model.config
-        self.wm_optimizer = _adam(world_model.parameters(), wm_cfg.lr, wm_cfg.eps)
-        self.actor_optimizer = _adam(self.actor.parameters(), cfg.actor_lr, cfg.ac_eps)
-        self.critic_optimizer = _adam(self.critic.parameters(), cfg.critic_lr, cfg.ac_eps)
+        graphed = cfg.cuda_graph
+        self.wm_optimizer = _adam(world_model.parameters(), wm_cfg.lr, wm_cfg.eps, graphed)
+        self.actor_optimizer = _adam(self.actor.parameters(), cfg.actor_lr, cfg.ac_eps, graphed)
+        self.critic_optimizer = _adam(self.critic.parameters(), cfg.critic_lr, cfg.ac_eps, graphed)
         #: qualified names of the modules compiled by ``agent.compile`` (see :mod:`.compile`)
         self.compiled: list[str] = []
         if cfg.compile:
             from .compile import compile_networks
 
             self.compiled = compile_networks(self.world_model, self.actor, self.critic, self.slow_critic)
+        self._wm_metric_names: list[str] = []
+        #: ``agent.cuda_graph``: the train step, captured after a few eager steps (see :mod:`.cuda_graph`)
+        self._graphed_step: CapturedTrainStep | None = None
+        if graphed:
+            self._graphed_step = CapturedTrainStep(self._train_step_tensors)
         #: optimiser phases done / skipped for non-finite values, and slow-critic EMA calls
         self.counters = {
             "wm_updates": 0,
@@ -124,29 +160,23 @@ class Agent:
 
     def _autocast(self) -> contextlib.AbstractContextManager:
         if self.cfg.precision == "bf16":
-            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+            # CUDA graphs need autocast's weight-cast cache off (its casts would be captured once)
+            return torch.autocast(self.device.type, dtype=torch.bfloat16, cache_enabled=not self.cfg.cuda_graph)
         return contextlib.nullcontext()
 
-    def _step(
-        self, name: str, loss: Tensor, optimizer: torch.optim.Optimizer, params: list[nn.Parameter], clip: float
-    ) -> tuple[dict[str, float], str | None]:
-        """Backward, clip, and step unless the gradient norm is non-finite (then skip)."""
+    def _optimize(
+        self, name: str, loss: Tensor, finite: Tensor, optimizer: torch.optim.Optimizer, module: nn.Module, clip: float
+    ) -> tuple[dict[str, Tensor], Tensor]:
+        """Backward, clip, and step unless ``finite`` (the loss values) or the gradient norm is not
+        finite; returns ``({name/grad_norm: norm}, ok)``, both tensors (see :func:`_step_unless_skipped`)."""
+        params = [p for p in module.parameters() if p.requires_grad]
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        norm = float(torch.nn.utils.clip_grad_norm_(params, clip))
-        bad = None if math.isfinite(norm) else f"{name}/grad_norm"
-        if bad is None:
-            optimizer.step()
+        norm = torch.nn.utils.clip_grad_norm_(params, clip)
+        ok = finite & torch.isfinite(norm)
+        _step_unless_skipped(optimizer, ok)
         optimizer.zero_grad(set_to_none=True)
-        return {f"{name}/grad_norm": norm}, bad
-
-    def _step_if_finite(
-        self, name: str, loss_value: float, loss: Tensor, optimizer: torch.optim.Optimizer, module: nn.Module
-    ) -> tuple[dict[str, float], str | None]:
-        """:meth:`_step` for a behaviour loss, skipped (``name/loss`` is bad) if its value is non-finite."""
-        if not math.isfinite(loss_value):
-            return {}, f"{name}/loss"
-        return self._step(name, loss, optimizer, list(module.parameters()), self.cfg.ac_grad_clip)
+        return {f"{name}/grad_norm": norm.detach()}, ok
 
     @staticmethod
     def _finish(metrics: Metrics, bad: str | None) -> Metrics:
@@ -157,6 +187,71 @@ class Agent:
 
     # ------------------------------------------------------------------ training
 
+    # Each update first queues all of its work on the device and keeps its metrics as tensors
+    # (``_world_model_update``, ``_behavior_update``: no host sync, so the whole step can be captured
+    # as one CUDA graph, see :mod:`.cuda_graph`); then one sync turns them into floats, from which
+    # the skipped optimiser steps are named and counted (``_report``).
+
+    def _world_model_update(self, batch: Batch) -> tuple[dict[str, Tensor], State]:
+        batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
+        wm = self.world_model
+        with self._autocast():
+            loss, tensors, post = wm.loss(batch)
+        metrics = {k: v.detach() for k, v in tensors.items()}
+        grad_metrics, _ = self._optimize(
+            "wm", loss, _all_finite(metrics.values()), self.wm_optimizer, wm, wm.config.grad_clip
+        )
+        start = {k: v.reshape(-1, *v.shape[2:]) for k, v in post.items()}
+        start["is_terminal"] = batch["is_terminal"].reshape(-1)
+        metrics.update(grad_metrics)
+        self._wm_metric_names = list(metrics)  # all of them gate the step: losses, then the grad norm
+        return metrics, start
+
+    def _behavior_update(self, start_states: State) -> dict[str, Tensor]:
+        wm, cfg = self.world_model, self.cfg
+        start = {k: start_states[k].detach() for k in ("deter", "stoch", "is_terminal")}
+        with self._autocast(), frozen(wm, self.critic):
+            actor = actor_objective(wm, self.actor, self.critic, self.normalizer, start, cfg, self.reinforce)
+        metrics = dict(actor.metrics)
+        # The actor's backward frees its graph before the critic's is built, so the update's peak
+        # memory holds one of the two graphs, not both. The critic loss reads only detached
+        # tensors of the imagination, so computing it after the actor's step changes no value.
+        actor_grads, _ = self._optimize(
+            "actor", actor.loss, _all_finite([metrics["actor/loss"]]), self.actor_optimizer, self.actor, cfg.ac_grad_clip
+        )
+        with self._autocast():
+            value_loss = critic_loss(self.critic, self.slow_critic, actor.features, actor.returns, actor.weight, cfg)
+        metrics["critic/loss"] = value_loss.detach()
+        critic_grads, _ = self._optimize(
+            "critic", value_loss, _all_finite([metrics["critic/loss"]]), self.critic_optimizer, self.critic,
+            cfg.ac_grad_clip,
+        )
+        return {**metrics, **actor_grads, **critic_grads}  # grad norms after the losses, as before
+
+    def _train_step_tensors(self, batch: Batch) -> dict[str, Tensor]:
+        """Both updates of :meth:`train_step`, queued without a host sync; metrics as tensors."""
+        wm_metrics, start = self._world_model_update(batch)
+        return {**wm_metrics, **self._behavior_update(start)}
+
+    def _after_behavior_update(self) -> None:
+        update_slow_critic(self.slow_critic, self.critic, self.counters["slow_critic_updates"], self.cfg)
+        self.counters["slow_critic_updates"] += 1
+
+    def _report(self, metrics: Metrics, world_model: bool, behavior: bool) -> str | None:
+        """Count the updates in ``metrics`` (floats) as done or skipped; the first non-finite value
+        that made one skip (the same tests :meth:`_optimize` made on the device), else None."""
+        bad = None
+        if world_model:
+            bad = _first_nonfinite(metrics, self._wm_metric_names)
+            self.counters["wm_updates" if bad is None else "wm_skipped"] += 1
+        if behavior:
+            behavior_bad = _first_nonfinite(metrics, ["actor/loss", "actor/grad_norm"]) or _first_nonfinite(
+                metrics, ["critic/loss", "critic/grad_norm"]
+            )
+            self.counters["behavior_updates" if behavior_bad is None else "behavior_skipped"] += 1
+            bad = bad or behavior_bad
+        return bad
+
     def train_world_model(self, batch: Batch) -> tuple[Metrics, State]:
         """One world-model update on ``batch`` (see :mod:`..world_models.base` for the keys).
 
@@ -164,56 +259,36 @@ class Agent:
             ``(metrics, start_states)``: start states are every posterior state of the batch,
             flattened to ``[B*T, ...]`` and detached, plus ``is_terminal`` ``[B*T]``.
         """
-        batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
-        wm = self.world_model
-        with self._autocast():
-            loss, tensors, post = wm.loss(batch)
+        tensors, start = self._world_model_update(batch)
         metrics: Metrics = _to_floats(tensors)
-        bad = _first_nonfinite(metrics, list(tensors))
-        if bad is None:
-            params = [p for p in wm.parameters() if p.requires_grad]
-            grad_metrics, bad = self._step("wm", loss, self.wm_optimizer, params, wm.config.grad_clip)
-            metrics.update(grad_metrics)
-        self.counters["wm_updates" if bad is None else "wm_skipped"] += 1
-        start = {k: v.reshape(-1, *v.shape[2:]) for k, v in post.items()}
-        start["is_terminal"] = batch["is_terminal"].reshape(-1)
-        return self._finish(metrics, bad), start
+        return self._finish(metrics, self._report(metrics, world_model=True, behavior=False)), start
 
     def train_behavior(self, start_states: State) -> Metrics:
         """One actor and one critic update from imagination of ``start_states`` (``[N, ...]``:
         ``deter``, ``stoch``, ``is_terminal``), then the slow-critic EMA."""
-        wm, cfg = self.world_model, self.cfg
-        start = {k: start_states[k].detach() for k in ("deter", "stoch", "is_terminal")}
-        with self._autocast(), frozen(wm, self.critic):
-            actor = actor_objective(wm, self.actor, self.critic, self.normalizer, start, cfg, self.reinforce)
-        metrics: Metrics = _to_floats(actor.metrics)
-        # The actor's backward frees its graph before the critic's is built, so the update's peak
-        # memory holds one of the two graphs, not both. The critic loss reads only detached
-        # tensors of the imagination, so computing it after the actor's step changes no value.
-        actor_grads, bad = self._step_if_finite(
-            "actor", metrics["actor/loss"], actor.loss, self.actor_optimizer, self.actor
-        )
-        with self._autocast():
-            value_loss = critic_loss(self.critic, self.slow_critic, actor.features, actor.returns, actor.weight, cfg)
-        metrics["critic/loss"] = float(value_loss.detach())
-        critic_grads, critic_bad = self._step_if_finite(
-            "critic", metrics["critic/loss"], value_loss, self.critic_optimizer, self.critic
-        )
-        bad = bad or critic_bad
-        metrics.update({**actor_grads, **critic_grads})  # grad norms after the losses, as before
-        update_slow_critic(self.slow_critic, self.critic, self.counters["slow_critic_updates"], cfg)
-        self.counters["slow_critic_updates"] += 1
-        self.counters["behavior_updates" if bad is None else "behavior_skipped"] += 1
-        return self._finish(metrics, bad)
+        tensors = self._behavior_update(start_states)
+        self._after_behavior_update()
+        metrics: Metrics = _to_floats(tensors)
+        return self._finish(metrics, self._report(metrics, world_model=False, behavior=True))
 
     def train_step(self, batch: Batch) -> Metrics:
-        """World-model update, then behaviour update from its posterior states."""
-        wm_metrics, start = self.train_world_model(batch)
-        behavior_metrics = self.train_behavior(start)
-        bad = wm_metrics.pop("nonfinite", None) or behavior_metrics.pop("nonfinite", None)
-        wm_metrics.pop("skipped_update")
-        behavior_metrics.pop("skipped_update")
-        return self._finish({**wm_metrics, **behavior_metrics}, bad)
+        """World-model update, then behaviour update from its posterior states; one host sync
+        (the metrics), or one CUDA-graph replay with ``agent.cuda_graph``."""
+        if self._graphed_step is not None:
+            batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
+        if self._graphed_step is not None and self._graphed_step.accepts(batch):
+            with torch.cuda.device(self.device) if self.device.index is not None else contextlib.nullcontext():
+                tensors = self._graphed_step(batch)
+        else:
+            tensors = self._train_step_tensors(batch)
+        self._after_behavior_update()
+        metrics: Metrics = _to_floats(tensors)
+        return self._finish(metrics, self._report(metrics, world_model=True, behavior=True))
+
+    @property
+    def cuda_graph_captured(self) -> bool:
+        """``agent.cuda_graph`` and the train step is captured: :meth:`train_step` replays it."""
+        return self._graphed_step is not None and self._graphed_step.captured
 
     # ------------------------------------------------------------------ acting
 
@@ -266,7 +341,10 @@ class Agent:
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore what :meth:`state_dict` produced."""
+        """Restore what :meth:`state_dict` produced (and drop a CUDA-graph capture: the optimisers'
+        state tensors it reads are replaced)."""
+        if self._graphed_step is not None:
+            self._graphed_step.reset()
         self.world_model.load_state_dict(state["world_model"])
         self.actor.load_state_dict(state["actor"])
         self.critic.load_state_dict(state["critic"])

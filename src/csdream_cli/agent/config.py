@@ -48,6 +48,11 @@ class AgentConfig(PluginConfig):
         description="torch.compile the per-step networks (GRU cells, MLPs, heads, encoder/decoder); "
         "the first updates are slower while they compile",
     )
+    cuda_graph: bool = Field(
+        False,
+        description="CUDA only: capture the whole train step (both updates, all Adam steps) as one CUDA graph "
+        "after 3 eager steps and replay it; removes the launch cost of the many small kernels",
+    )
 
     @model_validator(mode="after")
     def _ordered_ranges(self) -> AgentConfig:

@@ -25,6 +25,7 @@ def bench(
                                      help="fill a replay of this many steps and report its memory (0: skip; 1000000 for the full size)"),
     replay_memmap: bool = typer.Option(False, "--replay-memmap", help="measure the on-disk memory-mapped replay (train.replay_memmap)"),
     op_breakdown: bool = typer.Option(False, "--op-breakdown", help="time one more step op by op: time and GFLOP/s per op category (convolution, matmul, no-FLOP ops, views) and the slowest ops"),
+    cuda_graph: bool = typer.Option(False, "--cuda-graph/--no-cuda-graph", help="CUDA only: replay the train step as one captured CUDA graph (agent.cuda_graph)"),
     overrides: list[str] = set_option(),
     as_json: bool = typer.Option(False, "--json", help="also print everything as one JSON line"),
 ) -> None:
@@ -37,7 +38,8 @@ def bench(
         raise ConfigError(f"--precision '{precision}' is not fp32 or bf16")
     result = run_benchmark(preset, world_model, precision, device, iters, warmup, overrides, env_steps,
                            threads, log=lambda msg: console.print(msg, highlight=False), compile=compile,
-                           replay_steps=replay_steps, replay_memmap=replay_memmap, op_breakdown=op_breakdown)
+                           replay_steps=replay_steps, replay_memmap=replay_memmap, op_breakdown=op_breakdown,
+                           cuda_graph=cuda_graph)
     render(result, console)
     if as_json:
         typer.echo(json.dumps(result))

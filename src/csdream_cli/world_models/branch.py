@@ -167,10 +167,20 @@ def time_steps(x: Tensor) -> tuple[Tensor, ...]:
     return time_major(x).unbind(0)
 
 
+def host_reads_are_free(device: torch.device) -> bool:
+    """Whether code may branch on a tensor's value read back on the host: on the CPU that read
+    costs nothing; on an accelerator it stalls the queue of launched kernels, and a CUDA-graph
+    capture (``agent.cuda_graph``) cannot contain it."""
+    return device.type == "cpu"
+
+
 def observe_steps(action: Tensor, is_first: Tensor) -> tuple[tuple[Tensor, ...], list[Tensor | None]]:
     """The observe loop's per-step inputs of a ``[B, T]`` batch: the clipped actions ``[B, A]``
-    and the ``is_first`` flags ``[B]``, ``None`` at a step where no sequence starts an episode
-    (no reset to apply). One host read of the flags for the whole sequence."""
+    and the ``is_first`` flags ``[B]``; on the CPU ``None`` at a step where no sequence starts an
+    episode (no reset to apply; one host read of the flags for the whole sequence), elsewhere the
+    flags of every step (a reset where no flag is set changes nothing)."""
+    if not host_reads_are_free(is_first.device):
+        return time_steps(clip_action(action)), list(time_steps(is_first))
     resets = is_first.any(0).tolist()
     firsts = [first if reset else None for first, reset in zip(time_steps(is_first), resets)]
     return time_steps(clip_action(action)), firsts
