@@ -361,3 +361,16 @@ def test_cuda_graphs_without_a_cuda_device_are_a_config_error():
     wm = make_agent().world_model
     with pytest.raises(ConfigError, match="agent.cuda_graph needs a CUDA device, and this run uses cpu"):
         Agent(wm, AgentConfig(**{**AGENT.model_dump(), "cuda_graph": True}), BOX, "cpu")
+
+
+def test_a_checkpoint_of_a_cuda_graph_run_resumes_on_the_cpu_without_capturable_adam():
+    agent = make_agent()
+    agent.train_step(make_batch())
+    state = agent.state_dict()
+    for key in ("wm_optimizer", "actor_optimizer", "critic_optimizer"):  # as saved by an agent.cuda_graph run
+        for group in state[key]["param_groups"]:
+            group["capturable"] = True
+    resumed = make_agent()
+    resumed.load_state_dict(state)
+    assert not any(g["capturable"] for g in resumed.wm_optimizer.param_groups + resumed.critic_optimizer.param_groups)
+    assert resumed.train_step(make_batch(seed=1))["skipped_update"] == 0.0

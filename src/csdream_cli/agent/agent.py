@@ -350,7 +350,11 @@ class Agent:
         self.critic.load_state_dict(state["critic"])
         self.slow_critic.load_state_dict(state["slow_critic"])
         self.normalizer.load_state_dict(state["return_normalizer"])
-        self.wm_optimizer.load_state_dict(state["wm_optimizer"])
-        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
-        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        for optimizer, key in ((self.wm_optimizer, "wm_optimizer"), (self.actor_optimizer, "actor_optimizer"),
+                               (self.critic_optimizer, "critic_optimizer")):
+            optimizer.load_state_dict(state[key])
+            # a saved param group carries its run's flags: a checkpoint of an agent.cuda_graph run
+            # would make Adam capturable (CUDA only) in a run resumed without it, on a CPU say
+            for group in optimizer.param_groups:
+                group["capturable"] = self.cfg.cuda_graph
         self.counters.update({k: int(v) for k, v in state["counters"].items()})
