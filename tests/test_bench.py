@@ -47,6 +47,13 @@ def test_bench_prints_every_figure_and_a_json_line():
     for label in ("train step", "FLOPs per step", "matmul GFLOP/s", "step efficiency", "peak RSS",
                   "environment agent steps/s", "env steps per hour", "replay of 3,000 steps", "allocator"):
         assert label in proc.stdout
+    # a CUDA-graph run (`--cuda-graph`) times whole steps only: its table has no split rows
+    from rich.console import Console
+
+    console = Console(record=True, width=200)
+    bench.render({**result, "cuda_graph": True, "world_model_update": None, "behavior_update": None}, console)
+    text = console.export_text()
+    assert "CUDA graph" in text and "train step (median" in text and "world model update" not in text
 
 
 def test_cuda_graphs_without_a_gpu_are_refused_in_one_line_before_anything_runs():
