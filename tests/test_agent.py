@@ -357,6 +357,13 @@ def test_a_step_skipped_on_the_device_leaves_parameters_and_adam_state_untouched
     assert float(optimizer.state[param]["step"]) == 2.0 and not torch.equal(param.detach(), before[0])
 
 
+def test_an_update_without_loss_metrics_counts_as_finite_and_one_infinite_value_does_not():
+    from csdream_cli.agent.agent import _all_finite
+
+    assert bool(_all_finite([], torch.device("cpu")))
+    assert not bool(_all_finite([torch.tensor(1.0), torch.tensor(math.inf)], torch.device("cpu")))
+
+
 def test_cuda_graphs_without_a_cuda_device_are_a_config_error():
     wm = make_agent().world_model
     with pytest.raises(ConfigError, match="agent.cuda_graph needs a CUDA device, and this run uses cpu"):

@@ -68,9 +68,12 @@ def _first_nonfinite(metrics: dict[str, float], names: list[str]) -> str | None:
     return next((name for name in names if not math.isfinite(metrics[name])), None)
 
 
-def _all_finite(values: Iterable[Tensor]) -> Tensor:
-    """0-d bool tensor: every value is finite (computed on the device, no sync)."""
-    return torch.isfinite(torch.stack([v.detach().float().reshape(()) for v in values])).all()
+def _all_finite(values: Iterable[Tensor], device: torch.device) -> Tensor:
+    """0-d bool tensor on ``device``: every value is finite (true for none); no sync."""
+    values = [v.detach().float().reshape(()) for v in values]
+    if not values:
+        return torch.ones((), dtype=torch.bool, device=device)
+    return torch.isfinite(torch.stack(values)).all()
 
 
 def _step_unless_skipped(optimizer: torch.optim.Optimizer, ok: Tensor) -> None:
@@ -199,7 +202,7 @@ class Agent:
             loss, tensors, post = wm.loss(batch)
         metrics = {k: v.detach() for k, v in tensors.items()}
         grad_metrics, _ = self._optimize(
-            "wm", loss, _all_finite(metrics.values()), self.wm_optimizer, wm, wm.config.grad_clip
+            "wm", loss, _all_finite(metrics.values(), loss.device), self.wm_optimizer, wm, wm.config.grad_clip
         )
         start = {k: v.reshape(-1, *v.shape[2:]) for k, v in post.items()}
         start["is_terminal"] = batch["is_terminal"].reshape(-1)
@@ -216,15 +219,16 @@ class Agent:
         # The actor's backward frees its graph before the critic's is built, so the update's peak
         # memory holds one of the two graphs, not both. The critic loss reads only detached
         # tensors of the imagination, so computing it after the actor's step changes no value.
+        actor_finite = _all_finite([metrics["actor/loss"]], self.device)
         actor_grads, _ = self._optimize(
-            "actor", actor.loss, _all_finite([metrics["actor/loss"]]), self.actor_optimizer, self.actor, cfg.ac_grad_clip
+            "actor", actor.loss, actor_finite, self.actor_optimizer, self.actor, cfg.ac_grad_clip
         )
         with self._autocast():
             value_loss = critic_loss(self.critic, self.slow_critic, actor.features, actor.returns, actor.weight, cfg)
         metrics["critic/loss"] = value_loss.detach()
+        critic_finite = _all_finite([metrics["critic/loss"]], self.device)
         critic_grads, _ = self._optimize(
-            "critic", value_loss, _all_finite([metrics["critic/loss"]]), self.critic_optimizer, self.critic,
-            cfg.ac_grad_clip,
+            "critic", value_loss, critic_finite, self.critic_optimizer, self.critic, cfg.ac_grad_clip
         )
         return {**metrics, **actor_grads, **critic_grads}  # grad norms after the losses, as before
 
