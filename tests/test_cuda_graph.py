@@ -154,3 +154,154 @@ def test_loading_a_checkpoint_drops_the_capture_because_it_replaces_the_optimise
     state = agent.state_dict()
     agent.load_state_dict(state)
     assert not agent.cuda_graph_captured and agent._graphed_step.calls == 0
+
+
+# ---------------------------------------------------------------------------------------------
+# The real train step under an emulated capture. EmulatedGraph keeps CUDA-graph semantics on the
+# CPU: capture records every ATen op the step runs (forward, backward, clipping, fused Adam) with
+# the tensors it reads and writes; replay runs that op list again on the same tensors, writing
+# each op's result into the tensor recorded as its output, so what the step does in Python (its
+# control flow, what it reads back, what it keeps between calls) is frozen at capture exactly as
+# a CUDA graph freezes it. The ops do run during the recording (their outputs feed the ops after
+# them), so the memory they write that existed before the capture (parameters, Adam state, the
+# return normaliser) and the RNG state are put back afterwards: as after a real capture, only the
+# replay that follows it applies the step.
+
+
+def _written_tensors(func, args, kwargs):
+    for index, argument in enumerate(func._schema.arguments):
+        if argument.alias_info is None or not argument.alias_info.is_write:
+            continue
+        value = kwargs.get(argument.name, args[index] if index < len(args) else None)
+        for tensor in value if isinstance(value, (list, tuple)) else [value]:
+            if isinstance(tensor, torch.Tensor):
+                yield tensor
+
+
+def _kernel_view(value):
+    """What a kernel sees of an argument: tensors as their memory, without autograd history."""
+    if isinstance(value, torch.Tensor):
+        return value.detach()
+    if isinstance(value, (list, tuple)):
+        return type(value)(_kernel_view(v) for v in value)
+    return value
+
+
+class EmulatedGraph:
+    def __init__(self) -> None:
+        self.ops: list = []
+        self.replays = 0
+
+    def record(self, func, args, kwargs, outputs) -> None:
+        self.ops.append((func, _kernel_view(args), {k: _kernel_view(v) for k, v in kwargs.items()},
+                         None if outputs is None else _kernel_view(outputs)))
+
+    @torch.no_grad()
+    def replay(self) -> None:
+        self.replays += 1
+        for func, args, kwargs, outputs in self.ops:
+            result = func(*args, **kwargs)
+            if outputs is not None:
+                for recorded, fresh in zip(outputs, result if isinstance(result, (list, tuple)) else [result]):
+                    if isinstance(recorded, torch.Tensor):
+                        recorded.copy_(fresh)
+
+
+class _Recording(torch.utils._python_dispatch.TorchDispatchMode):
+    def __init__(self, graph: EmulatedGraph) -> None:
+        super().__init__()
+        self.graph = graph
+        self.fresh: set[int] = set()  # storages allocated during the capture
+        self.saved: dict[int, tuple] = {}  # storages from before it, as they were before their first write
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        for tensor in _written_tensors(func, args, kwargs):
+            storage = tensor.untyped_storage()
+            if storage.data_ptr() not in self.fresh and storage.data_ptr() not in self.saved:
+                self.saved[storage.data_ptr()] = (storage, storage.clone())
+        result = func(*args, **kwargs)
+        outputs = None
+        if not func.is_view and not func._schema.is_mutable:
+            outputs = list(result) if isinstance(result, (list, tuple)) else [result]
+            self.fresh.update(t.untyped_storage().data_ptr() for t in outputs if isinstance(t, torch.Tensor))
+        self.graph.record(func, args, kwargs, outputs)
+        return result
+
+    def restore(self) -> None:
+        for storage, before in self.saved.values():
+            storage.copy_(before)
+
+
+def install_emulated_capture(monkeypatch) -> None:
+    FakeCuda().install(monkeypatch)
+
+    @contextlib.contextmanager
+    def graph(g):
+        rng = torch.get_rng_state()
+        recording = _Recording(g)
+        with recording:
+            yield
+        recording.restore()
+        torch.set_rng_state(rng)
+
+    monkeypatch.setattr(torch.cuda, "CUDAGraph", EmulatedGraph)
+    monkeypatch.setattr(torch.cuda, "graph", graph)
+
+
+def test_the_emulated_graph_replays_a_step_like_running_it():
+    # the emulation itself: a parameter update with a fresh random draw, captured then replayed
+    param = torch.zeros(3)
+    static = torch.ones(3)
+
+    def step():
+        noise = torch.rand(3)
+        param.add_(static * 2 + noise)
+        return param.sum()
+
+    torch.manual_seed(0)
+    expected = [float(step()) for _ in range(2)]
+    param.zero_()
+    torch.manual_seed(0)
+    g = EmulatedGraph()
+    rng = torch.get_rng_state()
+    with _Recording(g) as recording:
+        out = step()
+    recording.restore()
+    torch.set_rng_state(rng)
+    assert torch.equal(param, torch.zeros(3))  # the recording left no trace
+    g.replay()
+    assert float(out) == pytest.approx(expected[0])
+    g.replay()
+    assert float(out) == pytest.approx(expected[1])
+
+
+@pytest.mark.parametrize("kind", ["csrssm", "rssm"])
+def test_a_captured_and_replayed_train_step_trains_exactly_like_the_eager_one(kind, monkeypatch):
+    from test_agent import make_agent, make_batch
+
+    from csdream_cli.world_models import branch
+
+    monkeypatch.setattr(branch, "host_reads_are_free", lambda device: False)  # as on a GPU
+    batches = [make_batch(seed=seed) for seed in range(5)]
+    batches[3]["is_first"][1, 4] = True  # an episode starts mid-sequence in a replayed batch
+    eager = make_agent(kind)
+    torch.manual_seed(7)
+    eager_metrics = [eager.train_step(b) for b in batches]
+
+    install_emulated_capture(monkeypatch)
+    graphed = make_agent(kind)
+    graphed._graphed_step = cuda_graph.CapturedTrainStep(graphed._train_step_tensors, warmup=1)
+    torch.manual_seed(7)
+    graphed_metrics = [graphed.train_step(b) for b in batches]
+    assert graphed.cuda_graph_captured and graphed._graphed_step.graph.replays == 4  # capture at step 2
+    assert graphed.counters == eager.counters
+    for step, (got, want) in enumerate(zip(graphed_metrics, eager_metrics)):
+        assert got.keys() == want.keys()
+        for key in want:
+            assert got[key] == pytest.approx(want[key], rel=1e-6, abs=1e-7), (step, key)
+    for a, b in ((graphed.world_model, eager.world_model), (graphed.actor, eager.actor),
+                 (graphed.critic, eager.critic), (graphed.slow_critic, eager.slow_critic),
+                 (graphed.normalizer, eager.normalizer)):
+        for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
+            torch.testing.assert_close(x, y, rtol=1e-6, atol=1e-7, msg=name)
