@@ -1,12 +1,16 @@
-"""agent.cuda_graph's capture-and-replay logic (agent/cuda_graph.py), on the CPU.
+"""agent.cuda_graph on the CPU: the capture-and-replay wrapper (agent/cuda_graph.py), and the real
+train step under an emulated capture.
 
 A CUDA graph cannot be captured without a GPU, so these tests stand in for torch.cuda's stream and
-graph objects with fakes that keep its semantics: capture records the step's work without running
-it, replay runs the recorded work on the buffers it was captured with. What they check is the
-wrapper's side: eager warm-up on a side stream, capture from static copies of the batch, later
-batches copied into those buffers and replayed without tracing the step again, shape changes and
-resets. That the real train step contains nothing a capture refuses (host syncs, tensors from host
-data) is checked in test_agent.py.
+graph objects with fakes that keep its semantics: capture records the step's work without
+applying it, replay runs the recorded work on the buffers it was captured with. The wrapper tests
+check eager warm-up on a side stream, capture from static copies of the batch, later batches
+copied into those buffers and replayed without tracing the step again, shape changes and resets.
+The emulated capture (EmulatedGraph, below) records every ATen op of a real train step and replays
+the op list: a graphed agent must train exactly like an eager one, episode resets and a step
+skipped for a non-finite loss included. What only a GPU can check (that CUDA accepts every kernel
+in a capture) is left to `csdream bench --cuda-graph` there; that nothing in the step reads a value
+back to the host or makes a tensor from host data is checked in test_agent.py.
 """
 
 from __future__ import annotations
@@ -285,9 +289,11 @@ def test_a_captured_and_replayed_train_step_trains_exactly_like_the_eager_one(ki
     monkeypatch.setattr(branch, "host_reads_are_free", lambda device: False)  # as on a GPU
     batches = [make_batch(seed=seed) for seed in range(5)]
     batches[3]["is_first"][1, 4] = True  # an episode starts mid-sequence in a replayed batch
+    batches[4]["reward"][0, 2] = float("nan")  # and a replayed world-model step is skipped on the device
     eager = make_agent(kind)
     torch.manual_seed(7)
     eager_metrics = [eager.train_step(b) for b in batches]
+    assert eager_metrics[4]["nonfinite"] == "wm/reward" and eager.counters["wm_skipped"] == 1
 
     install_emulated_capture(monkeypatch)
     graphed = make_agent(kind)
@@ -299,7 +305,10 @@ def test_a_captured_and_replayed_train_step_trains_exactly_like_the_eager_one(ki
     for step, (got, want) in enumerate(zip(graphed_metrics, eager_metrics)):
         assert got.keys() == want.keys()
         for key in want:
-            assert got[key] == pytest.approx(want[key], rel=1e-6, abs=1e-7), (step, key)
+            if isinstance(want[key], str):
+                assert got[key] == want[key]
+            else:
+                assert got[key] == pytest.approx(want[key], rel=1e-6, abs=1e-7, nan_ok=True), (step, key)
     for a, b in ((graphed.world_model, eager.world_model), (graphed.actor, eager.actor),
                  (graphed.critic, eager.critic), (graphed.slow_critic, eager.slow_critic),
                  (graphed.normalizer, eager.normalizer)):
