@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from csdream_cli.world_models import csrssm, rssm
+from csdream_cli.world_models import csrssm, rssm, sequence_grads
 from csdream_cli.world_models.sequence_grads import SequenceWeightGradients, linear
 
 from test_world_model_structure import B, T, make_batch, make_cs, make_rssm
@@ -35,14 +35,39 @@ def _gradients(model, batch, monkeypatch=None, module=None) -> dict[str, torch.T
     return {name: p.grad.clone() for name, p in model.named_parameters() if p.grad is not None}
 
 
+@pytest.mark.parametrize("packed", [False, True], ids=["torch.mm", "packed-onednn"])
 @pytest.mark.parametrize(("make", "module"), [(make_cs, csrssm), (make_rssm, rssm)], ids=["csrssm", "rssm"])
-def test_every_parameter_gets_the_gradient_per_step_autograd_gives(make, module, monkeypatch):
+def test_every_parameter_gets_the_gradient_per_step_autograd_gives(make, module, packed, monkeypatch):
+    monkeypatch.setattr(sequence_grads, "_PACKED_LINEAR", packed and sequence_grads._PACKED_LINEAR)
     model, batch = make(), make_batch()
     deferred = _gradients(model, batch)
     per_step = _gradients(model, batch, monkeypatch, module)
     assert deferred.keys() == per_step.keys()
     for name in per_step:
-        torch.testing.assert_close(deferred[name], per_step[name], rtol=1e-5, atol=1e-7, msg=name)
+        if packed:  # oneDNN sums the per-step products in another order than torch.mm: fp32 rounding apart
+            assert (deferred[name] - per_step[name]).norm() <= 1e-5 * per_step[name].norm() + 1e-7, name
+        else:
+            torch.testing.assert_close(deferred[name], per_step[name], rtol=1e-5, atol=1e-7, msg=name)
+
+
+@pytest.mark.skipif(not sequence_grads._PACKED_LINEAR, reason="this PyTorch build has no oneDNN linear")
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_the_packed_per_step_products_are_the_matmuls_they_replace(dtype):
+    torch.manual_seed(0)
+    weight = torch.randn(24, 40, dtype=dtype)
+    slot = sequence_grads._WeightSlot(weight)
+    x, dy = torch.randn(16, 40, dtype=dtype), torch.randn(16, 24, dtype=dtype)
+    tol = {"rtol": 1e-5, "atol": 1e-5} if dtype == torch.float32 else {"rtol": 1e-2, "atol": 1e-2}
+    torch.testing.assert_close(slot.product(x, weight, transposed=False), x @ weight.t(), **tol)
+    torch.testing.assert_close(slot.product(dy, weight, transposed=True), dy @ weight, **tol)
+    for add in (torch.randn(24, dtype=dtype), torch.randn(16, 24, dtype=dtype), torch.randn(1, 24, dtype=dtype)):
+        # a bias, a per-row term (both inside the kernel) and a broadcast one, like addmm
+        torch.testing.assert_close(slot.product(x, weight, transposed=False, add=add),
+                                   torch.addmm(add, x, weight.t()), **tol)
+    assert set(slot.packed) == {(dtype, False), (dtype, True)}  # packed once each, then reused
+    packed = dict(slot.packed)
+    slot.product(x, weight, transposed=False)
+    assert slot.packed[(dtype, False)] is packed[(dtype, False)]
 
 
 class _MatmulShapes(TorchDispatchMode):
@@ -135,3 +160,25 @@ def test_the_embedding_gradient_of_the_observe_loop_is_one_stack_not_one_zero_fi
     assert counted.calls.get("select_backward", 0) == 0
     assert counted.calls.get("stack", 0) >= 1
     assert next(model.encoder.parameters()).grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_the_loops_packed_weights_and_taps_are_freed_when_its_backward_ends(dtype, monkeypatch):
+    # a slot is in a reference cycle with its taps' autograd nodes: what it still holds after the
+    # backward would stay allocated until Python's cycle collector runs (peak RSS crept up by
+    # ~0.05 GiB per size-S train step when the packed weights were left there)
+    slots = []
+    original_init = sequence_grads._WeightSlot.__init__
+
+    def recording_init(self, weight):
+        original_init(self, weight)
+        slots.append(self)
+
+    monkeypatch.setattr(sequence_grads._WeightSlot, "__init__", recording_init)
+    model, batch = make_cs(), make_batch()
+    with torch.autocast("cpu", torch.bfloat16, enabled=dtype == torch.bfloat16):
+        loss, _, _ = model.loss(batch)
+    used = [slot for slot in slots if slot.taps]
+    assert used and (not sequence_grads._PACKED_LINEAR or any(slot.packed for slot in used))
+    loss.backward()
+    assert all(not slot.packed and not slot.taps and not slot.inputs for slot in used)

@@ -75,6 +75,9 @@ def flop_counter() -> Any:
     """A ``torch.utils.flop_counter.FlopCounterMode`` counting the total FLOPs of what runs inside."""
     from torch.utils.flop_counter import FlopCounterMode
 
+    from .op_timing import register_packed_linear_flops
+
+    register_packed_linear_flops()  # the observe loop's packed per-step products on the CPU
     counter = FlopCounterMode(display=False)
     counter.mod_tracker = _GlobalOnly()
     return counter

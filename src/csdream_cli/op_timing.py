@@ -27,9 +27,31 @@ from typing import Any
 
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
-from torch.utils.flop_counter import flop_registry
+from torch.utils.flop_counter import flop_registry, register_flop_formula
 
 CATEGORIES = ("convolution", "matmul", "no-FLOP ops", "views")
+
+
+def register_packed_linear_flops() -> None:
+    """Give ``torch.utils.flop_counter`` the FLOPs of oneDNN's linear on a packed weight
+    (``mkldnn._linear_pointwise``, the observe loop's per-step products on the CPU, see
+    :mod:`csdream_cli.world_models.sequence_grads`): ``2 * rows * in * out``, as for ``mm``.
+    Without it ``FlopCounterMode`` counts those products as zero. Idempotent."""
+    packet = getattr(torch.ops.mkldnn, "_linear_pointwise", None)
+    if packet is None or packet in flop_registry:
+        return
+
+    @register_flop_formula(packet)
+    def _packed_linear_flop(x_shape, second, third=None, *args, out_shape=None, **kwargs) -> int:
+        # default overload (X, W, B, ...): B is 1-D or None; .binary (X, other, W, B, attr): W is 2-D
+        w_shape = third if isinstance(third, (tuple, list, torch.Size)) and len(third) == 2 else second
+        rows = 1
+        for size in x_shape[:-1]:
+            rows *= size
+        return 2 * rows * x_shape[-1] * w_shape[0]
+
+
+register_packed_linear_flops()
 
 
 def _shapes(args: tuple[Any, ...]) -> str:

@@ -14,6 +14,13 @@ of at each of the T accumulations).
 
 Layers opt in by calling :func:`linear` instead of ``F.linear``; outside the context, without
 gradients, or while ``torch.compile`` traces, :func:`linear` is ``F.linear``.
+
+On the CPU the per-step products (``x_t W^T`` forward, ``dy_t W`` backward) run as oneDNN linears
+on weights packed once per loop (``mkldnn._reorder_linear_weight``, the packing PyTorch's
+inductor applies to frozen weights): the weight is constant for the whole loop and its backward,
+and each of the 64 steps reuses the packed copy instead of repacking it. A 16-row product takes
+2-5x less time than ``torch.mm`` in fp32 (MKL's small-row sgemm) and ~25% less in bf16 on the
+2-core machines; the values differ from ``torch.mm`` by summation order only.
 """
 
 from __future__ import annotations
@@ -28,17 +35,47 @@ _ACTIVE: contextvars.ContextVar[dict[int, _WeightSlot] | None] = contextvars.Con
 )
 
 
+#: oneDNN linear on packed weights (CPU builds of PyTorch; see the module docstring)
+_PACKED_LINEAR = (
+    torch.backends.mkldnn.is_available()
+    and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+    and hasattr(torch.ops.mkldnn, "_reorder_linear_weight")
+)
+
+
+def _packs(x: Tensor) -> bool:
+    return _PACKED_LINEAR and x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16)
+
+
 class _WeightSlot:
     """One weight inside one :class:`SequenceWeightGradients` block: its compute-dtype copies
-    (taps) and the ``(x_t, dy_t)`` pairs recorded by the steps' backward passes."""
+    (taps), their packed forms, and the ``(x_t, dy_t)`` pairs recorded by the steps' backward passes."""
 
-    __slots__ = ("weight", "taps", "inputs", "grads")
+    __slots__ = ("weight", "taps", "packed", "inputs", "grads")
 
     def __init__(self, weight: Tensor) -> None:
         self.weight = weight
         self.taps: dict[torch.dtype, Tensor] = {}
+        self.packed: dict[tuple[torch.dtype, bool], Tensor] = {}
         self.inputs: list[Tensor] = []
         self.grads: list[Tensor] = []
+
+    def product(self, rows: Tensor, weight: Tensor, transposed: bool, add: Tensor | None = None) -> Tensor:
+        """``rows @ weight^T + add`` (``rows @ weight`` if ``transposed``) on the weight packed once
+        per loop; a bias or a full ``[rows, out]`` term is added inside the kernel (one rounding,
+        as ``addmm``), any other broadcastable term after it."""
+        key = (weight.dtype, transposed)
+        if key not in self.packed:
+            plain = weight.detach().t().contiguous() if transposed else weight.detach().contiguous()
+            self.packed[key] = torch.ops.mkldnn._reorder_linear_weight(plain, rows.shape[0])
+        packed, rows = self.packed[key], rows.contiguous()
+        out_features = packed.shape[0]
+        if add is not None and add.shape == (out_features,):
+            return torch.ops.mkldnn._linear_pointwise(rows, packed, add, "none", [], "")
+        if add is not None and add.shape == (rows.shape[0], out_features):
+            return torch.ops.mkldnn._linear_pointwise.binary(rows, add.contiguous(), packed, None, "add")
+        out = torch.ops.mkldnn._linear_pointwise(rows, packed, None, "none", [], "")
+        return out if add is None else out.add_(add)
 
     def tap(self, dtype: torch.dtype) -> Tensor:
         """The weight in ``dtype``, one autograd node for the whole loop."""
@@ -52,7 +89,7 @@ class _WeightTap(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, weight: Tensor, dtype: torch.dtype, slot: _WeightSlot) -> Tensor:  # type: ignore[override]
-        ctx.slot, ctx.weight_dtype = slot, weight.dtype
+        ctx.slot, ctx.weight_dtype, ctx.dtype = slot, weight.dtype, dtype
         ctx.set_materialize_grads(False)
         return weight.view_as(weight) if weight.dtype == dtype else weight.to(dtype)
 
@@ -60,6 +97,13 @@ class _WeightTap(torch.autograd.Function):
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad: Tensor | None):  # type: ignore[override]
         slot = ctx.slot
+        # every step's backward through this tap has run: drop its packed weights and the tap
+        # itself now rather than with the slot, which is in a reference cycle with the tap's
+        # autograd node (only Python's cycle collector would free it, steps later: measured, peak
+        # RSS then grew by ~0.05 GiB per train step)
+        for transposed in (False, True):
+            slot.packed.pop((ctx.dtype, transposed), None)
+        slot.taps.pop(ctx.dtype, None)
         if slot.inputs:
             # runs after every step's backward: one matmul over all T*B recorded rows
             inputs, grads = torch.cat(slot.inputs), torch.cat(slot.grads)
@@ -80,6 +124,8 @@ class _DeferredLinear(torch.autograd.Function):
         ctx.slot = slot
         ctx.add_shape = None if add is None else add.shape
         with torch.autocast(x.device.type, enabled=False):  # the caller cast everything already
+            if _packs(x):
+                return slot.product(x, weight, transposed=False, add=add)
             return torch.mm(x, weight.t()) if add is None else torch.addmm(add, x, weight.t())
 
     @staticmethod
@@ -87,9 +133,12 @@ class _DeferredLinear(torch.autograd.Function):
     def backward(ctx, grad: Tensor):  # type: ignore[override]
         x, weight = ctx.saved_tensors
         grad = grad.to(weight.dtype)
+        ctx.slot.packed.pop((weight.dtype, False), None)  # the forward's packed weight: no longer needed
         ctx.slot.inputs.append(x)
         ctx.slot.grads.append(grad)
-        grad_x = torch.mm(grad, weight) if ctx.needs_input_grad[0] else None
+        grad_x = None
+        if ctx.needs_input_grad[0]:
+            grad_x = ctx.slot.product(grad, weight, transposed=True) if _packs(grad) else torch.mm(grad, weight)
         grad_add = grad.sum_to_size(ctx.add_shape) if ctx.add_shape is not None and ctx.needs_input_grad[2] else None
         return grad_x, None, grad_add, None
 
