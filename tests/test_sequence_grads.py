@@ -182,3 +182,16 @@ def test_the_loops_packed_weights_and_taps_are_freed_when_its_backward_ends(dtyp
     assert used and (not sequence_grads._PACKED_LINEAR or any(slot.packed for slot in used))
     loss.backward()
     assert all(not slot.packed and not slot.taps and not slot.inputs for slot in used)
+
+
+def test_where_onednn_cannot_pack_a_dtype_the_loop_falls_back_to_torch_mm(monkeypatch):
+    monkeypatch.setitem(sequence_grads._PACKED_WORKS, torch.float32, False)  # as on a CPU without the kernels
+    torch.manual_seed(0)
+    layer = torch.nn.Linear(8, 6)
+    x = torch.randn(5, 8, requires_grad=True)
+    with _OpCounts() as counts:
+        with SequenceWeightGradients(layer):
+            out = linear(x, layer.weight, layer.bias)
+        out.sum().backward()
+    assert "_linear_pointwise" not in counts.calls and counts.calls.get("addmm", 0) + counts.calls.get("mm", 0) >= 2
+    torch.testing.assert_close(out, F.linear(x, layer.weight, layer.bias))

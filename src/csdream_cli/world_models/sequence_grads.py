@@ -43,8 +43,26 @@ _PACKED_LINEAR = (
 )
 
 
+_PACKED_WORKS: dict[torch.dtype, bool] = {}
+
+
+def _packed_linear_works(dtype: torch.dtype) -> bool:
+    """Whether this build's oneDNN packs and multiplies ``dtype`` weights (tried once, on a tiny
+    product checked against ``torch.mm``): a CPU without the kernels falls back to ``torch.mm``."""
+    if dtype not in _PACKED_WORKS:
+        try:
+            x, w = torch.ones(2, 3, dtype=dtype), torch.ones(4, 3, dtype=dtype)
+            packed = torch.ops.mkldnn._reorder_linear_weight(w, 2)
+            out = torch.ops.mkldnn._linear_pointwise(x, packed, None, "none", [], "")
+            _PACKED_WORKS[dtype] = bool(torch.equal(out, torch.mm(x, w.t())))
+        except (RuntimeError, NotImplementedError):
+            _PACKED_WORKS[dtype] = False
+    return _PACKED_WORKS[dtype]
+
+
 def _packs(x: Tensor) -> bool:
-    return _PACKED_LINEAR and x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16)
+    return (_PACKED_LINEAR and x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16)
+            and _packed_linear_works(x.dtype))
 
 
 class _WeightSlot:
