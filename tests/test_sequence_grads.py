@@ -50,7 +50,7 @@ def test_every_parameter_gets_the_gradient_per_step_autograd_gives(make, module,
             torch.testing.assert_close(deferred[name], per_step[name], rtol=1e-5, atol=1e-7, msg=name)
 
 
-@pytest.mark.skipif(not sequence_grads._PACKED_LINEAR, reason="this PyTorch build has no oneDNN linear")
+@pytest.mark.skipif(not sequence_grads._packs(torch.ones(1)), reason="this PyTorch build has no oneDNN linear")
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 def test_the_packed_per_step_products_are_the_matmuls_they_replace(dtype):
     torch.manual_seed(0)

@@ -51,9 +51,6 @@ def register_packed_linear_flops() -> None:
         return 2 * rows * x_shape[-1] * w_shape[0]
 
 
-register_packed_linear_flops()
-
-
 def _shapes(args: tuple[Any, ...]) -> str:
     """The shapes of an op's first three tensor arguments, e.g. ``16x512, 512x1536``."""
     shapes = [tuple(a.shape) for a in args if isinstance(a, torch.Tensor)][:3]
@@ -74,6 +71,7 @@ class OpTimer(TorchDispatchMode):
 
     def __init__(self, device: torch.device) -> None:
         super().__init__()
+        register_packed_linear_flops()
         self._cuda = device.type == "cuda"
         self._device = device
         self._phase = ""

@@ -56,12 +56,15 @@ def _adam(params: Iterable[nn.Parameter], lr: float, eps: float, capturable: boo
         return torch.optim.Adam(param_list, lr=lr, eps=eps, capturable=capturable)
 
 
+def _scalars(values: Iterable[Tensor]) -> list[Tensor]:
+    return [v.detach().float().reshape(()) for v in values]
+
+
 def _to_floats(metrics: dict[str, Tensor]) -> dict[str, float]:
     """Detached 0-d tensors -> python floats with one device sync."""
     if not metrics:
         return {}
-    values = torch.stack([v.detach().float().reshape(()) for v in metrics.values()]).tolist()
-    return dict(zip(metrics.keys(), values))
+    return dict(zip(metrics.keys(), torch.stack(_scalars(metrics.values())).tolist()))
 
 
 def _first_nonfinite(metrics: dict[str, float], names: list[str]) -> str | None:
@@ -70,7 +73,7 @@ def _first_nonfinite(metrics: dict[str, float], names: list[str]) -> str | None:
 
 def _all_finite(values: Iterable[Tensor], device: torch.device) -> Tensor:
     """0-d bool tensor on ``device``: every value is finite (true for none); no sync."""
-    values = [v.detach().float().reshape(()) for v in values]
+    values = _scalars(values)
     if not values:
         return torch.ones((), dtype=torch.bool, device=device)
     return torch.isfinite(torch.stack(values)).all()
@@ -169,9 +172,9 @@ class Agent:
 
     def _optimize(
         self, name: str, loss: Tensor, finite: Tensor, optimizer: torch.optim.Optimizer, module: nn.Module, clip: float
-    ) -> tuple[dict[str, Tensor], Tensor]:
+    ) -> dict[str, Tensor]:
         """Backward, clip, and step unless ``finite`` (the loss values) or the gradient norm is not
-        finite; returns ``({name/grad_norm: norm}, ok)``, both tensors (see :func:`_step_unless_skipped`)."""
+        finite (decided on the device, see :func:`_step_unless_skipped`); returns ``{name/grad_norm: norm}``."""
         params = [p for p in module.parameters() if p.requires_grad]
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -179,7 +182,7 @@ class Agent:
         ok = finite & torch.isfinite(norm)
         _step_unless_skipped(optimizer, ok)
         optimizer.zero_grad(set_to_none=True)
-        return {f"{name}/grad_norm": norm.detach()}, ok
+        return {f"{name}/grad_norm": norm.detach()}
 
     @staticmethod
     def _finish(metrics: Metrics, bad: str | None) -> Metrics:
@@ -201,7 +204,7 @@ class Agent:
         with self._autocast():
             loss, tensors, post = wm.loss(batch)
         metrics = {k: v.detach() for k, v in tensors.items()}
-        grad_metrics, _ = self._optimize(
+        grad_metrics = self._optimize(
             "wm", loss, _all_finite(metrics.values(), loss.device), self.wm_optimizer, wm, wm.config.grad_clip
         )
         start = {k: v.reshape(-1, *v.shape[2:]) for k, v in post.items()}
@@ -220,14 +223,14 @@ class Agent:
         # memory holds one of the two graphs, not both. The critic loss reads only detached
         # tensors of the imagination, so computing it after the actor's step changes no value.
         actor_finite = _all_finite([metrics["actor/loss"]], self.device)
-        actor_grads, _ = self._optimize(
+        actor_grads = self._optimize(
             "actor", actor.loss, actor_finite, self.actor_optimizer, self.actor, cfg.ac_grad_clip
         )
         with self._autocast():
             value_loss = critic_loss(self.critic, self.slow_critic, actor.features, actor.returns, actor.weight, cfg)
         metrics["critic/loss"] = value_loss.detach()
         critic_finite = _all_finite([metrics["critic/loss"]], self.device)
-        critic_grads, _ = self._optimize(
+        critic_grads = self._optimize(
             "critic", value_loss, critic_finite, self.critic_optimizer, self.critic, cfg.ac_grad_clip
         )
         return {**metrics, **actor_grads, **critic_grads}  # grad norms after the losses, as before

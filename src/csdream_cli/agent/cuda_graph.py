@@ -55,7 +55,6 @@ class CapturedTrainStep:
         self.graph: torch.cuda.CUDAGraph | None = None
         self._static_batch: Batch = {}
         self._static_metrics: dict[str, Tensor] = {}
-        self._signature: tuple | None = None
         self._warned = False
 
     @property
@@ -64,17 +63,17 @@ class CapturedTrainStep:
 
     def reset(self) -> None:
         """Drop the capture (after the tensors it reads were replaced); warm up and capture again."""
-        self.graph, self._static_batch, self._static_metrics, self._signature = None, {}, {}, None
+        self.graph, self._static_batch, self._static_metrics = None, {}, {}
         self.calls = 0
 
     def accepts(self, batch: Batch) -> bool:
         """False (and a warning, once) for a batch that does not fit the captured buffers."""
-        if self._signature is None or _signature(batch) == self._signature:
+        if self.graph is None or _signature(batch) == _signature(self._static_batch):
             return True
         if not self._warned:
             warnings.warn(
                 "agent.cuda_graph: a batch of another shape than the captured one runs eagerly "
-                f"({_signature(batch)} vs {self._signature})",
+                f"({_signature(batch)} vs {_signature(self._static_batch)})",
                 stacklevel=3,
             )
             self._warned = True
@@ -95,7 +94,6 @@ class CapturedTrainStep:
             torch.cuda.current_stream().wait_stream(side)
             return metrics
         self._static_batch = {k: v.clone() for k, v in batch.items()}
-        self._signature = _signature(batch)
         graph = torch.cuda.CUDAGraph()
         with torch.cuda.graph(graph):
             self._static_metrics = self.step(self._static_batch)

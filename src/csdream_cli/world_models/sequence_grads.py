@@ -36,13 +36,7 @@ _ACTIVE: contextvars.ContextVar[dict[int, _WeightSlot] | None] = contextvars.Con
 
 
 #: oneDNN linear on packed weights (CPU builds of PyTorch; see the module docstring)
-_PACKED_LINEAR = (
-    torch.backends.mkldnn.is_available()
-    and hasattr(torch.ops.mkldnn, "_linear_pointwise")
-    and hasattr(torch.ops.mkldnn, "_reorder_linear_weight")
-)
-
-
+_PACKED_LINEAR = torch.backends.mkldnn.is_available()
 _PACKED_WORKS: dict[torch.dtype, bool] = {}
 
 
@@ -55,7 +49,7 @@ def _packed_linear_works(dtype: torch.dtype) -> bool:
             packed = torch.ops.mkldnn._reorder_linear_weight(w, 2)
             out = torch.ops.mkldnn._linear_pointwise(x, packed, None, "none", [], "")
             _PACKED_WORKS[dtype] = bool(torch.equal(out, torch.mm(x, w.t())))
-        except (RuntimeError, NotImplementedError):
+        except (AttributeError, RuntimeError, NotImplementedError):  # no such op / no kernel for dtype
             _PACKED_WORKS[dtype] = False
     return _PACKED_WORKS[dtype]
 
