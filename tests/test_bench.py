@@ -115,3 +115,19 @@ def test_the_bench_matrix_script_runs_both_world_models_in_both_precisions(tmp_p
         ("csrssm", "fp32"), ("csrssm", "bf16"), ("rssm", "fp32"), ("rssm", "bf16")]
     assert all(r["env_agent_steps_per_s"] is None and "op_breakdown" in r for r in rows)
     assert "(4 runs; JSON lines in" in proc.stdout and "csrssm-bf16" in proc.stdout
+
+
+def test_the_flop_counter_counts_the_observe_loops_packed_products_like_matmuls():
+    from csdream_cli.world_models import sequence_grads
+
+    if not sequence_grads._packs(torch.ones(1)):
+        pytest.skip("this PyTorch build has no oneDNN linear")
+    weight, x = torch.randn(24, 40), torch.randn(16, 40)
+    slot = sequence_grads._WeightSlot(weight)
+    # no add, a bias (default overload with B), a per-row term (.binary) and the backward product
+    for rows, transposed, add in ((x, False, None), (x, False, torch.randn(24)), (x, False, torch.randn(16, 24)),
+                                  (torch.randn(16, 24), True, None)):
+        counter = bench.flop_counter()
+        with counter:
+            slot.product(rows, weight, transposed, add=add)
+        assert counter.get_total_flops() == 2 * 16 * 40 * 24
