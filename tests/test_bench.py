@@ -44,6 +44,12 @@ def test_bench_prints_every_figure_and_a_json_line():
     assert phases["world model"]["categories"]["convolution"]["flops"] > 0
     assert all(0 < entry["op_s"] <= entry["wall_s"] for entry in phases.values())
     assert result["op_breakdown"]["top_ops"] and "where one step's time goes" in proc.stdout
+    # the kernel-bound ceiling: the step's FLOPs over the time of its convolutions and matmuls alone
+    flop_op_s = sum(entry["categories"][c]["seconds"] for entry in phases.values() for c in ("convolution", "matmul"))
+    assert result["op_breakdown"]["flop_op_s"] == pytest.approx(flop_op_s)
+    assert result["op_breakdown"]["efficiency_ceiling"] == pytest.approx(
+        result["flops"]["total"] / flop_op_s / 1e9 / result["matmul_gflops"])
+    assert "even if every other op and all Python took no time" in " ".join(proc.stdout.split())
     for label in ("train step", "FLOPs per step", "matmul GFLOP/s", "step efficiency", "peak RSS",
                   "environment agent steps/s", "env steps per hour", "replay of 3,000 steps", "allocator"):
         assert label in proc.stdout

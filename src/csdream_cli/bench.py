@@ -366,6 +366,14 @@ def run_benchmark(
     result["efficiency"] = statistics.median(
         total_flops / t / 1e9 / rate for t, rate in zip(step_times, matmul_rates)
     )
+    if op_breakdown:
+        # The step's efficiency if only its convolutions and matmuls took time, at the speed they ran
+        # at in the timed step: what faster element-wise code, fusion or less Python could reach at most.
+        breakdown = result["op_breakdown"]
+        flop_op_s = sum(entry["categories"][c]["seconds"] for entry in breakdown["phases"].values()
+                        for c in ("convolution", "matmul"))
+        breakdown["flop_op_s"] = flop_op_s
+        breakdown["efficiency_ceiling"] = total_flops / flop_op_s / 1e9 / result["matmul_gflops"] if flop_op_s else None
     result["replay"] = data["replay"]
     sample_s = data["replay"]["sample_s"] if data["replay"] else 0.0
     env_rate = data["env_agent_steps_per_s"]
@@ -432,6 +440,11 @@ def render(result: dict[str, Any], console) -> None:
         from .op_timing import render_summary
 
         render_summary(result["op_breakdown"], console)
+        ceiling = result["op_breakdown"].get("efficiency_ceiling")
+        if ceiling is not None:
+            console.print(f"convolutions and matmuls alone took {result['op_breakdown']['flop_op_s']:.3f} s: even if "
+                          f"every other op and all Python took no time, the step's efficiency would be "
+                          f"{ceiling:.1%} of the matmul rate measured here")
 
 
 def main(argv: list[str] | None = None) -> None:
