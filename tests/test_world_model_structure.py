@@ -302,19 +302,22 @@ def test_supported_image_sizes_and_spaces():
 
 @pytest.mark.parametrize("make", [make_cs, make_rssm], ids=["csrssm", "rssm"])
 def test_encoder_and_decoder_passes_in_chunks_of_frames_change_no_value_or_gradient(make):
-    """``cnn_chunk_frames`` only bounds buffer sizes: the CNNs see each frame independently."""
+    """``cnn_chunk_frames`` only bounds buffer sizes: the CNNs see each frame independently.
+    The decoder's first layer (a matmul, not a convolution) runs over all frames at once."""
     batch = make_batch()
     results = []
     for chunk in (0, 5):  # 16 frames: one pass, or chunks of 5, 5, 5, 1
         model = make()
         model.config.cnn_chunk_frames = chunk
-        passes = []
+        passes, projections = [], []
         model.encoder.register_forward_hook(lambda m, args, out: passes.append(args[0].shape[0]))
-        model.decoder.register_forward_hook(lambda m, args, out: passes.append(args[0].shape[0]))
+        model.decoder.convs[0].register_forward_hook(lambda m, args, out: passes.append(args[0].shape[0]))
+        model.decoder.linear.register_forward_hook(lambda m, args, out: projections.append(args[0].shape[0]))
         torch.manual_seed(1)
         loss, metrics, _ = model.loss(batch)
         loss.backward()
         assert passes == ([B * T] * 2 if chunk == 0 else [5, 5, 5, 1] * 2)
+        assert projections == [B * T]
         results.append((metrics, {n: p.grad for n, p in model.named_parameters() if p.grad is not None}))
     (m0, g0), (m1, g1) = results
     for name in m0:

@@ -206,11 +206,12 @@ class WorldModel(nn.Module, abc.ABC):
         """``sum over pixels (decode(features) - image / 255)^2`` per frame ``[...]``: the image term of
         Eq. 4 (DreamerV3's MSE reconstruction loss), over :meth:`_frame_chunks` of frames."""
         lead = image.shape[:-3]
-        feats = features.reshape(-1, features.shape[-1])
+        # the decoder's first layer (a matmul) over all frames at once, its convolutions in chunks
+        projected = self.decoder.project(features.reshape(-1, features.shape[-1]))
         frames = image.reshape(-1, *image.shape[-3:])
         sums = []
-        for f, x in zip(self._frame_chunks(feats), self._frame_chunks(frames)):
-            error = self.decoder(f) - x.float().div_(255.0)
+        for p, x in zip(self._frame_chunks(projected), self._frame_chunks(frames)):
+            error = self.decoder.upsample(p) - x.float().div_(255.0)
             sums.append(error.square().sum((-3, -2, -1)))
             del error  # the target and the reconstruction are freed here; square() keeps the error
         return (sums[0] if len(sums) == 1 else torch.cat(sums)).reshape(lead)

@@ -412,7 +412,20 @@ class ConvDecoder(nn.Module):
 
     def forward(self, features: Tensor) -> Tensor:
         """``[N, in_features]`` -> ``[N, H, W, C]`` mean image in ``[0, 1]`` units."""
-        x = self.linear(features).reshape(-1, MIN_RESOLUTION, MIN_RESOLUTION, self.top_channels)
+        return self.upsample(self.project(features))
+
+    def project(self, features: Tensor) -> Tensor:
+        """The first layer: ``[N, in_features]`` -> ``[N, 4*4*top_channels]``.
+
+        Split from :meth:`upsample` so that a caller running the convolutions over chunks of
+        frames (``world_model.cnn_chunk_frames``) can run this matmul over all frames at once:
+        one ``[1024, F] @ [F, 4096]`` GEMM (and one weight gradient) instead of four of 256 rows,
+        which in fp32 took 555 instead of 690 ms forward + backward on a 2-core CPU."""
+        return self.linear(features)
+
+    def upsample(self, projected: Tensor) -> Tensor:
+        """The transposed convolutions: :meth:`project`'s output -> ``[N, H, W, C]`` mean image."""
+        x = projected.reshape(-1, MIN_RESOLUTION, MIN_RESOLUTION, self.top_channels)
         x = x.permute(0, 3, 1, 2)
         with RecomputedConvInputs() as stage:
             for i, conv in enumerate(self.convs):
