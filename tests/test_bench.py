@@ -70,6 +70,17 @@ def test_cuda_graphs_without_a_gpu_are_refused_in_one_line_before_anything_runs(
     assert "measuring" not in proc.stdout
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--precision", "bf61"], "error: --precision 'bf61' is not fp32 or bf16 (did you mean 'bf16'?)"),
+    (["--world-model", "csrsm"], "error: --world-model 'csrsm' is not csrssm or rssm (did you mean 'csrssm'?)"),
+    (["--threads", "0"], "'--threads'"),
+])
+def test_a_misspelt_or_out_of_range_bench_option_is_one_error_line_naming_it(args, message):
+    proc = subprocess.run(["csdream", "bench", "--preset", TINY, *args], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and "measuring" not in proc.stdout
+    assert message in proc.stderr
+
+
 def test_without_env_steps_the_update_is_timed_without_building_the_simulator(monkeypatch):
     # a GPU node without MuJoCo's renderer can still time the update: the spaces are declared
     def no_simulator(*args, **kwargs):

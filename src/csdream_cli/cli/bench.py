@@ -6,7 +6,7 @@ import json
 
 import typer
 
-from ..errors import ConfigError
+from ..errors import ConfigError, did_you_mean
 from .common import console, handle_errors, set_option
 
 
@@ -19,7 +19,7 @@ def bench(
     iters: int = typer.Option(3, "--iters", min=1, help="timed train steps"),
     warmup: int = typer.Option(1, "--warmup", min=0, help="untimed train steps first"),
     env_steps: int = typer.Option(200, "--env-steps", min=0, help="random-policy agent steps to time the simulator (0: skip; then the simulator is not even built where its plugin declares its spaces, as dmc does)"),
-    threads: int = typer.Option(None, "--threads", help="torch threads (default: the preset's train.threads, else torch's choice)"),
+    threads: int = typer.Option(None, "--threads", min=1, help="torch threads (default: the preset's train.threads, else torch's choice)"),
     compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the networks (agent.compile)"),
     replay_steps: int = typer.Option(100_000, "--replay-steps", min=0,
                                      help="fill a replay of this many steps and report its memory (0: skip; 1000000 for the full size)"),
@@ -33,9 +33,9 @@ def bench(
     from ..bench import render, run_benchmark
 
     if world_model not in ("csrssm", "rssm"):
-        raise ConfigError(f"--world-model '{world_model}' is not csrssm or rssm")
+        raise ConfigError(f"--world-model '{world_model}' is not csrssm or rssm{did_you_mean(world_model, ('csrssm', 'rssm'))}")
     if precision not in ("fp32", "bf16"):
-        raise ConfigError(f"--precision '{precision}' is not fp32 or bf16")
+        raise ConfigError(f"--precision '{precision}' is not fp32 or bf16{did_you_mean(precision, ('fp32', 'bf16'))}")
     result = run_benchmark(preset, world_model, precision, device, iters, warmup, overrides, env_steps,
                            threads, log=lambda msg: console.print(msg, highlight=False), compile=compile,
                            replay_steps=replay_steps, replay_memmap=replay_memmap, op_breakdown=op_breakdown,
