@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from csdream_cli import bench, simulators
+from csdream_cli import bench, bench_data, simulators
 from csdream_cli.config import load_config
 
 TINY = str(Path(__file__).parent / "fixtures" / "tiny.yaml")
@@ -88,11 +88,11 @@ def test_without_env_steps_the_update_is_timed_without_building_the_simulator(mo
 
     monkeypatch.setattr(simulators, "make", no_simulator)
     cfg = load_config(TINY)
-    data = bench.data_side(cfg.raw, TINY, env_steps=0, replay_steps=0, replay_memmap=False)
+    data = bench_data.data_side(cfg.raw, TINY, env_steps=0, replay_steps=0, replay_memmap=False)
     assert data["obs_shape"] == (16, 16, 3) and data["action_space"].shape == (1,)  # cartpole-balance
     assert data["env_agent_steps_per_s"] is None and data["replay"] is None
     with pytest.raises(AssertionError, match="the simulator was built"):
-        bench.data_side(cfg.raw, TINY, env_steps=5, replay_steps=0, replay_memmap=False)
+        bench_data.data_side(cfg.raw, TINY, env_steps=5, replay_steps=0, replay_memmap=False)
 
 
 def test_the_op_timer_sorts_ops_into_categories_and_counts_the_flops_flop_counter_counts():

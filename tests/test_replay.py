@@ -84,7 +84,7 @@ def test_an_episode_must_start_with_is_first():
 
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads RssAnon from /proc")
 def test_an_empty_ring_costs_no_memory_until_frames_are_written():
-    from csdream_cli.bench import current_memory_gib
+    from csdream_cli.bench_data import current_memory_gib
 
     before = current_memory_gib()["anon"]
     replay = Replay(200_000, (64, 64, 3), 6)  # 2.46 GB of frames reserved

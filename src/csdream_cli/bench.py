@@ -7,35 +7,27 @@ the same precision so the step's efficiency is a ratio to the hardware limit, an
 resident memory, parameter counts, environment and replay throughput, and the resulting
 environment steps per hour at the preset's train ratio.
 
-The data side (the simulator's throughput and a replay filled to ``--replay-steps``) runs first in
-a spawned child process, so the peak resident memory reported for the train step is that of a
-process holding only the agent, as a training process does besides its replay.
+The data side (the simulator's throughput and a replay filled to ``--replay-steps``,
+:mod:`csdream_cli.bench_data`) runs first in a spawned child process, so the peak resident memory
+reported for the train step is that of a process holding only the agent, as a training process
+does besides its replay.
 """
 
 from __future__ import annotations
 
 import contextlib
-import multiprocessing
-import re
-import resource
 import statistics
-import tempfile
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from .bench_data import data_side, in_child, peak_rss_gib
 from .config import resolve_dict, validate
 from .config.variants import apply_variant
 from .errors import ConfigError
-
-
-def peak_rss_gib() -> float:
-    """Peak resident set size of this process in GiB (2**30 bytes; Linux reports KiB)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
 
 
 def matmul_gflops(precision: str, device: torch.device, size: int = 2048, iters: int = 8) -> float:
@@ -147,101 +139,6 @@ def bench_config(preset: str, world_model: str | None, precision: str | None, ov
     return validate(data, source=preset)
 
 
-def current_memory_gib() -> dict[str, float]:
-    """This process's resident memory now (Linux ``/proc/self/status``): total, anonymous and
-    file-backed (a memory-mapped replay is file-backed page cache), in GiB."""
-    try:
-        status = Path("/proc/self/status").read_text()
-    except OSError:
-        return {"rss": peak_rss_gib(), "anon": float("nan"), "file": float("nan")}
-    def field(name: str) -> float:
-        match = re.search(rf"^{name}:\s+(\d+) kB", status, re.M)
-        return int(match.group(1)) / 1024**2 if match else float("nan")
-    return {"rss": field("VmRSS"), "anon": field("RssAnon"), "file": field("RssFile")}
-
-
-def replay_figures(steps: int, obs_shape: tuple[int, ...], action_dim: int, batch_size: int, batch_length: int,
-                   memmap: bool = False, episode_length: int = 1000, seed: int = 0) -> dict[str, Any]:
-    """Fill a replay of capacity ``steps`` completely and time batch sampling.
-
-    Returns the resident memory the full replay added (anonymous and file-backed), bytes per
-    stored step, its projection to 1M steps, fill time and the median sampling time per batch.
-    ``memmap`` keeps the frames in an on-disk memory map in a temporary folder (removed after).
-    """
-    from .training.replay import Replay
-
-    rng = np.random.default_rng(seed)
-    with tempfile.TemporaryDirectory(prefix="csdream-bench-replay-") as tmp:
-        episode = {
-            "image": rng.integers(0, 256, (episode_length, *obs_shape), dtype=np.uint8),
-            "action": np.zeros((episode_length, action_dim), np.float32),
-            "reward": np.zeros(episode_length, np.float32), "is_first": np.zeros(episode_length, bool),
-            "is_terminal": np.zeros(episode_length, bool),
-        }
-        before = current_memory_gib()
-        replay = Replay(steps, obs_shape, action_dim, memmap_path=Path(tmp) / "frames.npy" if memmap else None)
-        t0 = time.perf_counter()
-        while len(replay) < steps:
-            n = min(episode_length, steps - len(replay))
-            replay.add_episode({k: v[:n] for k, v in episode.items()})
-        fill_s = time.perf_counter() - t0
-        after = current_memory_gib()
-        times = []
-        for _ in range(20):
-            t0 = time.perf_counter()
-            replay.sample(batch_size, batch_length, rng)
-            times.append(time.perf_counter() - t0)
-        added = {k: after[k] - before[k] for k in after}
-        del replay
-    per_step = added["anon"] * 1024**3 / steps if memmap else added["rss"] * 1024**3 / steps
-    return {
-        "steps": steps, "memmap": memmap, "fill_s": fill_s, "sample_s": statistics.median(times),
-        "added_rss_gib": added["rss"], "added_anon_gib": added["anon"], "added_file_gib": added["file"],
-        "frame_bytes": int(np.prod(obs_shape)), "resident_bytes_per_step": per_step,
-        "projected_1m_steps_gib": per_step * 1e6 / 1024**3,
-    }
-
-
-def data_side(cfg_data: dict[str, Any], source: str, env_steps: int, replay_steps: int,
-              replay_memmap: bool) -> dict[str, Any]:
-    """The simulator's observation shape, action space and throughput, and the replay figures.
-
-    Runs in a spawned child of :func:`run_benchmark` (MuJoCo's GL context and a filled replay
-    stay out of the train-step process). With ``env_steps=0`` the simulator is not built where
-    its plugin declares its spaces (DMC does): the update can be timed on a machine without the
-    physics engine's renderer (a GPU node without EGL, say).
-    """
-    from .simulators import declared_spaces
-    from .simulators import make as make_simulator
-    from .simulators.bench import time_random_steps
-    from .training.evaluate import action_dim
-
-    cfg = validate(cfg_data, source=source)
-    declared = declared_spaces(cfg) if env_steps == 0 else None
-    if declared is not None:
-        observation_space, space = declared
-        rate = None
-    else:
-        env = make_simulator(cfg, seed=0, split="train")
-        try:
-            observation_space, space = env.observation_space, env.action_space
-            rate = env_steps / time_random_steps(env, env_steps) if env_steps > 0 else None
-        finally:
-            env.close()
-    obs_shape = tuple(int(v) for v in observation_space.shape)
-    replay = None
-    if replay_steps > 0:
-        replay = replay_figures(replay_steps, obs_shape, action_dim(space), cfg.train.batch_size,
-                                cfg.train.batch_length, memmap=replay_memmap)
-    return {"obs_shape": obs_shape, "action_space": space, "env_agent_steps_per_s": rate, "replay": replay}
-
-
-def _in_child(function: Any, *args: Any) -> Any:
-    """Run ``function(*args)`` in a spawned process (fork after rendering can hang) and return its result."""
-    with multiprocessing.get_context("spawn").Pool(1) as pool:
-        return pool.apply(function, args)
-
-
 def run_benchmark(
     preset: str = "walker_run_clean",
     world_model: str | None = "csrssm",
@@ -283,7 +180,7 @@ def run_benchmark(
     if cfg.agent.cuda_graph and torch_device.type != "cuda":
         raise ConfigError(f"--cuda-graph needs a CUDA device, and --device {device} resolved to {torch_device}")
     log(f"measuring the simulator and a replay of {replay_steps:,} steps in a child process")
-    data = _in_child(data_side, cfg.raw, preset, env_steps, replay_steps, replay_memmap)
+    data = in_child(data_side, cfg.raw, preset, env_steps, replay_steps, replay_memmap)
     if threads or cfg.train.threads:
         torch.set_num_threads(threads or cfg.train.threads)
     allocator = "glibc, freed memory kept" if cfg.train.keep_freed_memory and keep_freed_memory() else "system default"
@@ -348,6 +245,13 @@ def run_benchmark(
         agent.train_behavior(start)
     total_flops = counter.get_total_flops()
     result["flops"] = {"world_model": wm_flops, "behavior": total_flops - wm_flops, "total": total_flops}
+    step_s = result["train_step"]["median_s"]
+    result["achieved_gflops"] = total_flops / step_s / 1e9
+    result["matmul_gflops"] = statistics.median(matmul_rates)
+    # per timed step: its achieved rate over the matmul rate measured just before it; the median
+    result["efficiency"] = statistics.median(
+        total_flops / t / 1e9 / rate for t, rate in zip(step_times, matmul_rates)
+    )
     if op_breakdown:
         from .op_timing import OpTimer
 
@@ -358,22 +262,7 @@ def run_benchmark(
                 _, start = agent.train_world_model(batch)
             with timer.phase("behaviour"):
                 agent.train_behavior(start)
-        result["op_breakdown"] = timer.summary()
-    step_s = result["train_step"]["median_s"]
-    result["achieved_gflops"] = total_flops / step_s / 1e9
-    result["matmul_gflops"] = statistics.median(matmul_rates)
-    # per timed step: its achieved rate over the matmul rate measured just before it; the median
-    result["efficiency"] = statistics.median(
-        total_flops / t / 1e9 / rate for t, rate in zip(step_times, matmul_rates)
-    )
-    if op_breakdown:
-        # The step's efficiency if only its convolutions and matmuls took time, at the speed they ran
-        # at in the timed step: what faster element-wise code, fusion or less Python could reach at most.
-        breakdown = result["op_breakdown"]
-        flop_op_s = sum(entry["categories"][c]["seconds"] for entry in breakdown["phases"].values()
-                        for c in ("convolution", "matmul"))
-        breakdown["flop_op_s"] = flop_op_s
-        breakdown["efficiency_ceiling"] = total_flops / flop_op_s / 1e9 / result["matmul_gflops"] if flop_op_s else None
+        result["op_breakdown"] = timer.summary(matmul_gflops=result["matmul_gflops"])
     result["replay"] = data["replay"]
     sample_s = data["replay"]["sample_s"] if data["replay"] else 0.0
     env_rate = data["env_agent_steps_per_s"]
@@ -440,11 +329,6 @@ def render(result: dict[str, Any], console) -> None:
         from .op_timing import render_summary
 
         render_summary(result["op_breakdown"], console)
-        ceiling = result["op_breakdown"].get("efficiency_ceiling")
-        if ceiling is not None:
-            console.print(f"convolutions and matmuls alone took {result['op_breakdown']['flop_op_s']:.3f} s: even if "
-                          f"every other op and all Python took no time, the step's efficiency would be "
-                          f"{ceiling:.1%} of the matmul rate measured here")
 
 
 def main(argv: list[str] | None = None) -> None:

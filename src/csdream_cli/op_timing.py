@@ -122,9 +122,12 @@ class OpTimer(TorchDispatchMode):
         record[2] += flops
         return out
 
-    def summary(self, top: int = 15) -> dict[str, Any]:
+    def summary(self, top: int = 15, matmul_gflops: float | None = None) -> dict[str, Any]:
         """Per phase: wall time, op-time sum and each category's time, calls, FLOPs and GFLOP/s;
-        and the ``top`` op groups by time."""
+        the ``top`` op groups by time; ``flop_op_s``, the time of the convolutions and matmuls alone;
+        and, given this machine's ``matmul_gflops``, ``efficiency_ceiling``: all FLOPs over
+        ``flop_op_s`` against that rate, the efficiency if every other op and all Python took no
+        time (what faster element-wise code, fusion or less Python could reach at most)."""
         phases: dict[str, dict[str, Any]] = {}
         for (phase, *_), (seconds, calls, flops, category) in self.records.items():
             entry = phases.setdefault(phase, {
@@ -145,7 +148,10 @@ class OpTimer(TorchDispatchMode):
              "category": category, "gflop_per_s": flops / seconds / 1e9 if flops and seconds else None}
             for (phase, op, dtype, shapes), (seconds, calls, flops, category) in ranked
         ]
-        return {"phases": phases, "top_ops": top_ops}
+        flops = sum(record[2] for record in self.records.values())
+        flop_op_s = sum(record[0] for record in self.records.values() if record[3] in ("convolution", "matmul"))
+        ceiling = flops / flop_op_s / 1e9 / matmul_gflops if matmul_gflops and flop_op_s else None
+        return {"phases": phases, "top_ops": top_ops, "flop_op_s": flop_op_s, "efficiency_ceiling": ceiling}
 
 
 def render_summary(breakdown: dict[str, Any], console: Any) -> None:
@@ -181,3 +187,7 @@ def render_summary(breakdown: dict[str, Any], console: Any) -> None:
                     escape(op["shapes"]), f"{op['seconds'] * 1e3:.1f}", f"{op['calls']:,}",
                     "-" if rate is None else f"{rate:.0f}")
     console.print(top)
+    if breakdown.get("efficiency_ceiling") is not None:
+        console.print(f"convolutions and matmuls alone took {breakdown['flop_op_s']:.3f} s: even if every other "
+                      f"op and all Python took no time, the step's efficiency would be "
+                      f"{breakdown['efficiency_ceiling']:.1%} of the matmul rate measured here")
