@@ -23,7 +23,7 @@ import yaml
 from pydantic import create_model
 from typer.testing import CliRunner
 
-from csdream_cli.analysis import aggregate, sweep
+from csdream_cli.analysis import aggregate, rl_statistics, sweep
 from csdream_cli.analysis.launch import JobState, JobStatus, LocalLauncher, exclusive_lock, get_launcher
 from csdream_cli.cli import ablate as ablate_cli
 from csdream_cli.config import resolve_dict
@@ -68,6 +68,13 @@ FakeCsRSSMConfig = create_model(
     "FakeCsRSSMConfig", __base__=PluginConfig, lr=(float, 1e-4),
     **{k: (type(v), v) for k, v in resolve_dict("dmc_base")["world_model"].items() if k != "name"},
 )
+
+
+@pytest.fixture(autouse=True)
+def few_bootstrap_reps(monkeypatch):
+    """Every report here bootstraps with 200 replications instead of 2000: the numbers checked do
+    not depend on it, and the reports stay quick."""
+    monkeypatch.setattr(rl_statistics, "REPS", 200)
 
 
 @pytest.fixture
@@ -517,12 +524,76 @@ def test_report_files(fake_sweep):
     assert float(rows[0]["return_mean"]) == 250.0 and rows[0]["seeds"] == "0 1 2 3" and rows[4]["return_std"] == ""
     saved = json.loads((report / "summary.json").read_text())
     assert saved["groups"][1]["return_mean"] == 160.0 and "Student-t" in saved["method"]["confidence_interval"]
-    assert set(saved["files"]) == {"summary_csv", "curves_csv", "summary_json", "learning_curves_png", "lambda_sweep_png"}
+    assert set(saved["files"]) == {"summary_csv", "curves_csv", "summary_json", "learning_curves_png",
+                                   "lambda_sweep_png", "aggregates_csv", "probability_of_improvement_csv",
+                                   "performance_profile_csv", "aggregates_png", "probability_of_improvement_png"}
     curves = list(csv.DictReader((report / "curves.csv").open()))
     assert {r["label"] for r in curves} == {"CsDreamer (λ=0.1)", "CsDreamer (λ=10)", "CsDreamer w/o MI", "Dreamer"}
     for name in ("learning_curves.png", "lambda_sweep.png"):
         data = (report / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, (name, len(data))
+
+
+def test_report_writes_rliables_aggregates_profiles_and_improvement_probabilities(fake_sweep):
+    pytest.importorskip("rliable", reason="rliable (csdream[stats]) is not installed")
+    summary = aggregate.report(fake_sweep)
+    report = fake_sweep / "report"
+    with (report / "aggregates.csv").open() as f:
+        assert f.readline().strip() == "label,variant,lambda_mi,metric,point,ci_low,ci_high,runs"
+    rows = {(r["label"], r["metric"]): r for r in csv.DictReader((report / "aggregates.csv").open())}
+    # every group with a final return (w/o CD has none yet), IQM and mean each
+    assert {label for label, _ in rows} == {"CsDreamer (λ=0.1)", "CsDreamer (λ=10)", "CsDreamer w/o MI", "Dreamer"}
+    iqm = rows[("CsDreamer (λ=0.1)", "iqm")]  # 100..400: the middle two runs, 200 and 300
+    assert float(iqm["point"]) == 250.0 and iqm["runs"] == "4" and iqm["lambda_mi"] == "0.1"
+    assert 100 <= float(iqm["ci_low"]) < 250 < float(iqm["ci_high"]) <= 400
+    assert rows[("Dreamer", "mean")]["point"] == "50.0" and rows[("Dreamer", "mean")]["ci_low"] == ""
+    poi = {(r["x"], r["y"]): r for r in csv.DictReader((report / "probability_of_improvement.csv").open())}
+    assert set(poi) == {("CsDreamer (λ=0.1)", y) for y in ("CsDreamer (λ=10)", "CsDreamer w/o MI", "Dreamer")} | {
+        ("CsDreamer (λ=10)", y) for y in ("CsDreamer (λ=0.1)", "CsDreamer w/o MI", "Dreamer")}
+    low_vs_high = poi[("CsDreamer (λ=0.1)", "CsDreamer (λ=10)")]  # 6 of the 4 x 2 pairs: 200, 300, 400 > 150, 170
+    assert float(low_vs_high["point"]) == 0.75 and (low_vs_high["runs_x"], low_vs_high["runs_y"]) == ("4", "2")
+    assert poi[("CsDreamer (λ=0.1)", "Dreamer")]["ci_low"] == ""  # Dreamer has one run
+    profile = list(csv.DictReader((report / "performance_profile.csv").open()))
+    assert list(profile[0]) == ["label", "tau", "fraction", "ci_low", "ci_high"]
+    taus = [float(r["tau"]) for r in profile if r["label"] == "Dreamer"]
+    assert taus[0] == 0.0 and taus[-1] == 400.0 and len(taus) == 101  # 0 .. the best final return
+    for name in ("aggregates.png", "probability_of_improvement.png"):
+        data = (report / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, (name, len(data))
+    saved = json.loads((report / "summary.json").read_text())
+    assert saved["aggregates"] == summary["aggregates"] and len(saved["performance_profile"]) == 4
+    assert len(saved["probability_of_improvement"]) == 6 and saved["warnings"] == []
+    assert "stratified-bootstrap" in saved["method"]["aggregates"] and "Dreamer (1)" in saved["method"]["small_groups"]
+
+
+def test_report_without_rliable_writes_the_rest_and_says_why(fake_sweep, monkeypatch):
+    pytest.importorskip("rliable", reason="rliable (csdream[stats]) is not installed")
+    aggregate.report(fake_sweep)  # an earlier report with rliable: its files must not go stale
+    for name in ("rliable", "rliable.library", "rliable.metrics"):
+        monkeypatch.setitem(sys.modules, name, None)
+    result = invoke("--report", str(fake_sweep))
+    assert result.exit_code == 0, result.output
+    assert rl_statistics.INSTALL_HINT in result.output and "CsDreamer (λ=0.1)" in result.output
+    report = fake_sweep / "report"
+    saved = json.loads((report / "summary.json").read_text())
+    assert saved["warnings"] == [rl_statistics.INSTALL_HINT] == [saved["method"]["rliable"]]
+    assert saved["aggregates"] is saved["probability_of_improvement"] is saved["performance_profile"] is None
+    assert saved["groups"][0]["return_mean"] == 250.0 and (report / "learning_curves.png").is_file()
+    for name in ("aggregates.csv", "probability_of_improvement.csv", "performance_profile.csv", "aggregates.png",
+                 "probability_of_improvement.png"):
+        assert not (report / name).exists(), name
+
+
+def test_report_option_prints_iqm_and_improvement_probabilities(fake_sweep):
+    pytest.importorskip("rliable", reason="rliable (csdream[stats]) is not installed")
+    result = invoke("--report", str(fake_sweep))
+    assert result.exit_code == 0, result.output
+    assert "IQM [CI]" in result.output and "P(X > Y) [CI]" in result.output
+    iqm_line = next(line for line in result.output.splitlines() if "CsDreamer (λ=0.1)" in line and "250.0 [" in line)
+    assert iqm_line.count("250.0") == 2  # IQM and mean
+    assert "50.0 (no CI: 1 run)" in result.output  # Dreamer
+    assert any("CsDreamer (λ=0.1)" in line and "CsDreamer (λ=10)" in line and "0.75 [" in line
+               for line in result.output.splitlines())
 
 
 def test_curves_are_interpolated_onto_a_common_grid(tmp_path):

@@ -68,7 +68,9 @@ def test_visualize_rows_from_s_only_and_c_only_differ_from_the_joint_reconstruct
     _csdream("visualize", str(tiny_run), "--length", "20", "--timesteps", "0,5,10,15")
     meta = json.loads((tiny_run / "visualize" / "400.json").read_text())
     assert meta["rows"][0] == "ground truth" and len(meta["rows"]) == 5
-    grid = cv2.imread(str(tiny_run / "visualize" / "400.png")).astype(int)
+    image = cv2.imread(str(tiny_run / "visualize" / "400.png")).astype(int)
+    grid = image[meta["label_margin"]["top"]:, meta["label_margin"]["left"]:]  # past the row and column labels
+    assert (image[:, : meta["label_margin"]["left"]] < 128).any()  # the row labels are drawn
     side = 16 * 2  # 16x16 frames drawn at scale 2 with 2 pixels of padding (media.image_grid)
     rows = [grid[2 + i * (side + 2): 2 + i * (side + 2) + side] for i in range(5)]
     truth, joint, c_only, s_only, imagined = rows

@@ -7,7 +7,8 @@ from Python as well:
   manifest, and the state of each run folder (``run_state``);
 * :mod:`.launch`: launchers that run each training as its own process (``LocalLauncher``);
 * :mod:`.aggregate`: statistics across seeds and the report (``report(sweep_dir) -> dict``), drawn
-  by :mod:`.plots`.
+  by :mod:`.plots`; its IQM, performance profiles and probabilities of improvement come from
+  :mod:`.rl_statistics` (rliable).
 
 Nothing is imported here, so importing one analysis module never pulls in the others.
 """

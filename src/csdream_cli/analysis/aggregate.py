@@ -15,6 +15,10 @@ Choices (also written into ``summary.json`` under ``method``):
   linearly interpolated (``np.interp``) onto one common grid of env steps spanning all runs; a run
   contributes only inside its own logged range (no extrapolation); at each grid step the mean and
   the t-interval are taken over the runs that cover it.
+* **rliable aggregates** (:mod:`.rl_statistics`, beside the t-table, which stays): IQM and mean of
+  the final returns with 95% stratified-bootstrap CIs, performance profiles, and the probability
+  of improvement of each CsDreamer group over each other group; without rliable installed the
+  report says so in one line (``warnings``) and writes everything else.
 
 Metrics rows repeat the latest value of every metric (``metrics.jsonl`` carries values forward),
 so consecutive identical values are read as one logged value.
@@ -37,6 +41,7 @@ import numpy as np
 from ..errors import RunDirError
 from ..rundir import RunDir, atomic_write_bytes, atomic_write_json, atomic_write_text
 from ..training.logger import read_metrics
+from . import rl_statistics
 from .sweep import VARIANT_LABELS, VARIANTS, lambda_tag, read_manifest
 
 LAST_K = 10
@@ -334,6 +339,10 @@ SUMMARY_COLUMNS = (
     "mi_upper_bound_n", "mi_upper_bound_mean", "mi_upper_bound_std", "mi_upper_bound_ci_low", "mi_upper_bound_ci_high",
 )
 CURVE_COLUMNS = ("variant", "lambda_mi", "label", "step", "n", "mean", "std", "ci_low", "ci_high")
+AGGREGATE_COLUMNS = ("label", "variant", "lambda_mi", "metric", "point", "ci_low", "ci_high", "runs")
+IMPROVEMENT_COLUMNS = ("x", "y", "point", "ci_low", "ci_high", "runs_x", "runs_y")
+PROFILE_COLUMNS = ("label", "tau", "fraction", "ci_low", "ci_high")
+RL_KEYS = ("aggregates", "probability_of_improvement", "performance_profile")
 
 
 def _cell(value: Any) -> str:
@@ -362,24 +371,73 @@ def curve_rows(curves: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def rl_groups(summary: dict[str, Any]) -> list[rl_statistics.Group]:
+    """The report's groups (variant, λ; in its order) with their runs' final returns as
+    ``[runs, 1]`` score matrices: a sweep covers one task."""
+    finals: dict[tuple[str, float | None], list[float]] = {}
+    for run in summary["runs"]:
+        if run["final_return"] is not None:
+            finals.setdefault((run["variant"], run["lambda_mi"]), []).append(run["final_return"])
+    return [rl_statistics.Group(g["label"], g["variant"], g["lambda_mi"],
+                                np.asarray(finals.get((g["variant"], g["lambda_mi"]), []), dtype=float).reshape(-1, 1))
+            for g in summary["groups"]]
+
+
+def add_rl_statistics(summary: dict[str, Any], reps: int | None = None) -> None:
+    """Add rliable's IQM/mean intervals, performance profiles and probabilities of improvement
+    to ``summary`` (and their ``method`` notes); without rliable, ``None`` and one warning line."""
+    try:
+        stats = rl_statistics.compute(rl_groups(summary), reps=rl_statistics.REPS if reps is None else reps)
+    except rl_statistics.RliableUnavailable as exc:
+        summary.update(dict.fromkeys(RL_KEYS))
+        summary["method"]["rliable"] = str(exc)
+        summary["warnings"].append(str(exc))
+        return
+    summary["method"].update(stats.pop("method"))
+    summary.update(stats)
+
+
 def report(sweep_dir: Path, *, out_dir: Path | None = None, last_k: int = LAST_K, grid_points: int = GRID_POINTS,
-           confidence: float = CONFIDENCE, plots: bool = True) -> dict[str, Any]:
+           confidence: float = CONFIDENCE, plots: bool = True, reps: int | None = None) -> dict[str, Any]:
     """Aggregate a sweep (finished or not) into ``SWEEP_DIR/report/``: ``summary.csv``,
     ``summary.json``, ``curves.csv``, ``learning_curves.png`` and ``lambda_sweep.png`` (the latter
-    only with CsDreamer runs at some λ > 0). Returns the ``summary.json`` content, whose
-    ``files`` names what was written."""
+    only with CsDreamer runs at some λ > 0), and with rliable ``aggregates.csv``,
+    ``probability_of_improvement.csv``, ``performance_profile.csv``, ``aggregates.png`` and
+    ``probability_of_improvement.png`` (``reps`` bootstrap replications, default
+    :data:`rl_statistics.REPS`). Returns the ``summary.json`` content, whose ``files`` names what
+    was written and ``warnings`` what was left out and why."""
     summary = summarize(sweep_dir, last_k=last_k, grid_points=grid_points, confidence=confidence)
+    summary["warnings"] = []
     out = Path(out_dir) if out_dir is not None else Path(sweep_dir) / REPORT
     files = {"summary_csv": out / "summary.csv", "curves_csv": out / "curves.csv"}
     atomic_write_text(files["summary_csv"], _csv(summary["groups"], SUMMARY_COLUMNS))
     atomic_write_text(files["curves_csv"], _csv(curve_rows(summary["curves"]), CURVE_COLUMNS))
+    add_rl_statistics(summary, reps)
+    profiles = summary["performance_profile"]
+    rl_tables = {
+        "aggregates_csv": (summary["aggregates"], AGGREGATE_COLUMNS),
+        "probability_of_improvement_csv": (summary["probability_of_improvement"], IMPROVEMENT_COLUMNS),
+        "performance_profile_csv": (None if profiles is None else rl_statistics.profile_rows(profiles), PROFILE_COLUMNS),
+    }
+    for key, (rows, columns) in rl_tables.items():
+        target = out / f"{key.removesuffix('_csv')}.csv"
+        if rows is None:
+            target.unlink(missing_ok=True)  # no stale table from an earlier report with rliable
+            continue
+        atomic_write_text(target, _csv(rows, columns))
+        files[key] = target
     if plots:
         from . import plots as figures
 
         title = Path(str(summary["preset"] or Path(sweep_dir).name)).stem
+        with_rl = summary["aggregates"] is not None
         made = {
             "learning_curves_png": figures.learning_curves(summary["curves"], title=title),
             "lambda_sweep_png": figures.lambda_sweep(summary["groups"], title=title),
+            "aggregates_png": figures.aggregate_estimates(summary["aggregates"], summary["performance_profile"],
+                                                          title=title) if with_rl else None,
+            "probability_of_improvement_png": figures.improvement_probabilities(
+                summary["probability_of_improvement"], summary["aggregates"], title=title) if with_rl else None,
         }
         for key, png in made.items():
             target = out / f"{key.removesuffix('_png')}.png"

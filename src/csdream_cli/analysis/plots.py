@@ -4,9 +4,13 @@
   one line per variant (and λ): paper Fig. 3 / 7 / 14 and Fig. 6 right.
 * :func:`lambda_sweep`: mean return and MI upper bound against λ (log axis), paper Fig. 6 left /
   Fig. 15; the unregularised models are drawn as horizontal references.
+* :func:`aggregate_estimates`: IQM and mean of the final returns with bootstrap CIs side by side,
+  and the performance profile (the rliable aggregates of Fig. 3/6/7's comparisons).
+* :func:`improvement_probabilities`: P(CsDreamer > X) with bootstrap CIs.
 
-Both take the plain data of :func:`csdream_cli.analysis.aggregate.summarize` and return PNG bytes
-(``None`` when there is nothing to draw).
+They take the plain data of :func:`csdream_cli.analysis.aggregate.summarize` (the last two: of
+:mod:`csdream_cli.analysis.rl_statistics`) and return PNG bytes (``None`` when there is nothing
+to draw).
 """
 
 from __future__ import annotations
@@ -36,6 +40,10 @@ def _array(values: Sequence[float | None]) -> np.ndarray:
     return np.asarray([np.nan if v is None else v for v in values], dtype=float)
 
 
+def _csdreamer_lambdas(rows: Sequence[dict[str, Any]]) -> list[float]:
+    return sorted({r["lambda_mi"] for r in rows if r["variant"] == "csdreamer" and r["lambda_mi"] is not None})
+
+
 def _color(variant: str, lambda_mi: float | None, lambdas: list[float]) -> Any:
     if variant != "csdreamer":
         return COLORS.get(variant, "black")
@@ -56,7 +64,7 @@ def learning_curves(curves: Sequence[dict[str, Any]], title: str = "") -> bytes 
     """Mean return (line) and its 95% CI (band) over env steps, one line per (variant, λ)."""
     if not any(c["step"] for c in curves):
         return None
-    lambdas = sorted({c["lambda_mi"] for c in curves if c["variant"] == "csdreamer" and c["lambda_mi"] is not None})
+    lambdas = _csdreamer_lambdas(curves)
     fig = Figure(figsize=(7.5, 4.8))
     ax = fig.add_subplot(1, 1, 1)
     for curve in curves:
@@ -124,4 +132,78 @@ def lambda_sweep(groups: Sequence[dict[str, Any]], title: str = "") -> bytes | N
         ax.grid(alpha=0.3, which="both")
     ret_ax.legend(loc="best", fontsize="small")
     fig.suptitle(f"{title}: effect of λ (mean and 95% CI over seeds)" if title else "effect of λ")
+    return _png(fig)
+
+
+def label_colors(groups: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Each group label's colour (rows with ``label``, ``variant``, ``lambda_mi``), as in the learning curves."""
+    lambdas = _csdreamer_lambdas(groups)
+    return {g["label"]: _color(g["variant"], g["lambda_mi"], lambdas) for g in groups}
+
+
+def _intervals(ax: Any, rows: Sequence[dict[str, Any]], names: Sequence[str], colors: Sequence[Any]) -> None:
+    """One horizontal bar per row from ``ci_low`` to ``ci_high`` and a marker at ``point``, top to
+    bottom (the marker stays visible when the CI has zero width)."""
+    for i, (row, color) in enumerate(zip(rows, colors)):
+        y = len(rows) - 1 - i
+        if row["ci_low"] is not None and row["ci_high"] is not None:
+            ax.barh(y, row["ci_high"] - row["ci_low"], left=row["ci_low"], height=0.6, color=color, alpha=0.75)
+        if row["point"] is not None:
+            ax.plot([row["point"]], [y], marker="|", markersize=16, markeredgewidth=2.2, color="black")
+    ax.set_yticks(range(len(rows)), list(names)[::-1])
+    ax.set_ylim(-0.6, len(rows) - 0.4)
+    ax.grid(axis="x", alpha=0.3)
+
+
+def aggregate_estimates(aggregates: Sequence[dict[str, Any]], profiles: Sequence[dict[str, Any]],
+                        title: str = "") -> bytes | None:
+    """Left and middle: IQM and mean of the final returns per group (bar: 95% stratified-bootstrap
+    CI, tick: point estimate; no bar for groups under 2 runs). Right: the performance profile,
+    the fraction of runs whose final return exceeds τ, with its pointwise 95% CI."""
+    if not aggregates:
+        return None
+    colors = label_colors(aggregates)
+    labels = list(dict.fromkeys(r["label"] for r in aggregates))
+    runs = {r["label"]: r["runs"] for r in aggregates}
+    names = [f"{label} (n={runs[label]})" for label in labels]
+    fig = Figure(figsize=(14, max(3.4, 0.45 * len(labels) + 1.8)))
+    iqm_ax, mean_ax, profile_ax = fig.subplots(1, 3, gridspec_kw={"width_ratios": [1, 1, 1.5]})
+    for ax, metric, name in ((iqm_ax, "iqm", "IQM"), (mean_ax, "mean", "mean")):
+        by_label = {r["label"]: r for r in aggregates if r["metric"] == metric}
+        _intervals(ax, [by_label[label] for label in labels], names, [colors[label] for label in labels])
+        ax.set_xlabel(f"{name} of the final return")
+        ax.set_title(f"{name} (95% bootstrap CI)")
+    mean_ax.tick_params(labelleft=False)
+    for profile in profiles:
+        color = colors.get(profile["label"], "black")
+        tau = np.asarray(profile["tau"], dtype=float)
+        profile_ax.plot(tau, _array(profile["fraction"]), color=color, linewidth=1.8, label=profile["label"])
+        low, high = _array(profile["ci_low"]), _array(profile["ci_high"])
+        profile_ax.fill_between(tau, low, high, where=np.isfinite(low) & np.isfinite(high), color=color, alpha=0.2,
+                                linewidth=0)
+    profile_ax.set_ylim(-0.02, 1.02)
+    profile_ax.set_xlabel("final return τ")
+    profile_ax.set_ylabel("fraction of runs with final return > τ")
+    profile_ax.set_title("performance profile (95% bootstrap CI)")
+    profile_ax.grid(alpha=0.3)
+    profile_ax.legend(loc="best", fontsize="small")
+    fig.suptitle(f"{title}: final returns across seeds (rliable)" if title else "final returns across seeds (rliable)")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def improvement_probabilities(rows: Sequence[dict[str, Any]], groups: Sequence[dict[str, Any]],
+                              title: str = "") -> bytes | None:
+    """P(X > Y) per (CsDreamer group X, other group Y): bar = 95% bootstrap CI, tick = point
+    estimate, dashed line = 0.5 (no difference); coloured by X as in the other figures."""
+    if not rows:
+        return None
+    colors = label_colors(groups)
+    fig = Figure(figsize=(8, max(2.6, 0.4 * len(rows) + 1.4)))
+    ax = fig.add_subplot(1, 1, 1)
+    _intervals(ax, rows, [f"P({r['x']} > {r['y']})" for r in rows], [colors.get(r["x"], "black") for r in rows])
+    ax.axvline(0.5, color="gray", linestyle="--", linewidth=1.2)
+    ax.set_xlim(-0.03, 1.03)
+    ax.set_xlabel("probability of improvement (final return)")
+    ax.set_title(f"{title}: P(X > Y), 95% bootstrap CI" if title else "P(X > Y), 95% bootstrap CI")
     return _png(fig)

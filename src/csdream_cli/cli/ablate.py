@@ -21,6 +21,7 @@ from typing import Any
 import typer
 from rich import box
 from rich.live import Live
+from rich.markup import escape
 from rich.table import Table
 
 from ..analysis import aggregate
@@ -223,10 +224,53 @@ def summary_table(summary: dict[str, Any]) -> Table:
     return table
 
 
+def _interval(row: dict[str, Any], spec: str) -> str:
+    if row["point"] is None:
+        return "-"
+    if row["ci_low"] is None or row["ci_high"] is None:
+        return f"{row['point']:{spec}} (no CI: 1 run)"
+    return f"{row['point']:{spec}} [{row['ci_low']:{spec}}, {row['ci_high']:{spec}}]"
+
+
+def aggregates_table(summary: dict[str, Any]) -> Table | None:
+    """IQM and mean of the final return per group with 95% stratified-bootstrap CIs (rliable)."""
+    rows = summary.get("aggregates")
+    if not rows:
+        return None
+    table = Table(title="final return, rliable: IQM and mean [95% stratified-bootstrap CI]", box=box.SIMPLE_HEAD)
+    for column in ("model", "runs", "IQM [CI]", "mean [CI]"):
+        table.add_column(column, justify="left" if column == "model" else "right", no_wrap=True)
+    by_group: dict[str, dict[str, dict[str, Any]]] = {}
+    for row in rows:
+        by_group.setdefault(row["label"], {})[row["metric"]] = row
+    for label, metrics in by_group.items():
+        iqm, mean = metrics["iqm"], metrics["mean"]
+        table.add_row(label, str(iqm["runs"]), _interval(iqm, ".1f"), _interval(mean, ".1f"))
+    return table
+
+
+def improvement_table(summary: dict[str, Any]) -> Table | None:
+    """P(CsDreamer > X) of each CsDreamer group over each other group, with its bootstrap CI."""
+    rows = summary.get("probability_of_improvement")
+    if not rows:
+        return None
+    table = Table(title="probability of improvement P(X > Y) [95% CI]", box=box.SIMPLE_HEAD)
+    for column in ("X", "Y", "P(X > Y) [CI]"):
+        table.add_column(column, justify="right" if column.startswith("P") else "left", no_wrap=True)
+    for row in rows:
+        table.add_row(row["x"], row["y"], _interval(row, ".2f"))
+    return table
+
+
 def print_report(sweep_dir: Path) -> dict[str, Any]:
-    """Aggregate ``sweep_dir`` into its ``report/`` folder and print the table and the files."""
+    """Aggregate ``sweep_dir`` into its ``report/`` folder and print the tables and the files."""
     summary = aggregate.report(sweep_dir)
     console.print(summary_table(summary))
+    for table in (aggregates_table(summary), improvement_table(summary)):
+        if table is not None:
+            console.print(table)
+    for line in summary.get("warnings", []):
+        console.print(f"[yellow]note:[/] {escape(line)}", highlight=False, soft_wrap=True)
     for path in summary["files"].values():
         console.print(f"  wrote {path}", highlight=False, soft_wrap=True)
     return summary

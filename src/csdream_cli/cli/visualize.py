@@ -37,9 +37,9 @@ def visualize(
     seed: int = typer.Option(0, "--seed", help="seed of the sampled trajectory"),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
 ) -> None:
-    """Write visualize/<step>.png (rows: truth, joint, c only, s only, imagined) and an MP4 of the rows."""
-    from ..analysis.visualize import ROW_NAMES, grid_rows, reconstruction_rows, side_by_side_frames
-    from ..media import image_grid, write_mp4, write_png
+    """Write visualize/<step>.png (rows: truth, joint, c only, s only, imagined; labelled) and an MP4 of the rows."""
+    from ..analysis.visualize import ROW_NAMES, labelled_grid, reconstruction_rows, side_by_side_frames
+    from ..media import write_mp4, write_png
     from ..simulators import make as make_simulator
     from ..training.build import load_run
     from ..training.device import resolve_device
@@ -59,9 +59,11 @@ def visualize(
     rows = reconstruction_rows(loaded.agent.world_model, arrays["image"][:n], arrays["action"][:n], context, torch_device)
     steps = parse_timesteps(timesteps, n)
     out = run.inside("visualize")
-    png = write_png(image_grid(grid_rows(rows, steps), scale=2), out / f"{loaded.step}.png")
+    image, layout = labelled_grid(rows, steps, scale=2)
+    png = write_png(image, out / f"{loaded.step}.png")
     mp4 = write_mp4(side_by_side_frames(rows), out / f"{loaded.step}.mp4", fps=15, scale=3)
     atomic_write_json(out / f"{loaded.step}.json", {"rows": [ROW_NAMES[r] for r in rows], "timesteps": steps,
-                                                    "context": context, "checkpoint": loaded.checkpoint.name})
+                                                    "context": context, "checkpoint": loaded.checkpoint.name,
+                                                    "label_margin": {"left": layout.left, "top": layout.top}})
     console.print("rows: " + " | ".join(ROW_NAMES[r] for r in rows), highlight=False)
     console.print(f"wrote {png} and {mp4}", highlight=False)
