@@ -7,6 +7,12 @@
 #
 #   bash scripts/bench_matrix.sh                        # this machine (CUDA when present)
 #   DEVICE=cuda ITERS=10 WARMUP=3 OUT=bench-h100 bash scripts/bench_matrix.sh
+#   PRECISIONS="fp32 bf16" bash scripts/bench_matrix.sh  # bf16 too on a CPU that emulates it
+#   DRY_RUN=1 bash scripts/bench_matrix.sh              # print the runs, run none
+#
+# PRECISIONS defaults to fp32 plus bf16 where the hardware computes bf16 natively (a CUDA device
+# with bf16, a CPU with AMX-BF16 or AVX512-BF16: python -m csdream_cli.hardware --bench-precisions):
+# emulated bf16 takes many times longer than fp32 and says nothing about the hosts bf16 is for.
 #
 # It calls `python -m csdream_cli`, so it also runs where csdream is importable but not installed
 # as a command (PYTHONPATH). A run that fails or passes RUN_TIMEOUT seconds is reported and skipped.
@@ -24,12 +30,20 @@ case "$DEVICE" in
   cuda*) ITERS=${ITERS:-10}; WARMUP=${WARMUP:-3} ;;
   *) ITERS=${ITERS:-3}; WARMUP=${WARMUP:-1} ;;
 esac
+if [ -z "${PRECISIONS:-}" ]; then
+  PRECISIONS=$("$PYTHON" -m csdream_cli.hardware --bench-precisions "$DEVICE") || exit 1
+fi
+echo "precisions: $PRECISIONS" >&2
 mkdir -p "$OUT"
 : > "$OUT/bench.jsonl"
 
-run() {  # name, then csdream bench arguments
+run() {  # name, then csdream bench arguments (with --precision P); skipped unless P is in PRECISIONS
   local name=$1; shift
+  local args=" $* " precision
+  precision=${args#* --precision }; precision=${precision%% *}
+  case " $PRECISIONS " in *" $precision "*) ;; *) return 0 ;; esac
   echo "== $name: csdream bench $*" >&2
+  if [ -n "${DRY_RUN:-}" ]; then return 0; fi
   if timeout "$RUN_TIMEOUT" "$PYTHON" -m csdream_cli bench --preset "$PRESET" --device "$DEVICE" \
       --iters "$ITERS" --warmup "$WARMUP" --env-steps 0 --replay-steps 0 --op-breakdown --json "$@" > "$OUT/$name.log" 2>&1; then
     grep '^{' "$OUT/$name.log" | tail -n 1 | "$PYTHON" -c "import json, sys; r = json.loads(sys.stdin.read()); r['run'] = '$name'; print(json.dumps(r))" >> "$OUT/bench.jsonl"
@@ -61,6 +75,7 @@ case "$DEVICE" in
     ;;
 esac
 
+if [ -n "${DRY_RUN:-}" ]; then exit 0; fi
 "$PYTHON" - "$OUT/bench.jsonl" <<'EOF'
 import json, sys
 rows = [json.loads(line) for line in open(sys.argv[1]) if line.strip()]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # must precede any dm_control import
@@ -20,6 +21,16 @@ def _fresh_registry():
     registry.clear_cache()
     yield
     registry.clear_cache()
+
+
+@pytest.fixture
+def assume_cpu():
+    """``assume_cpu(caps)``: for the rest of the test, csdream's kernel and precision choices are
+    made as on a CPU with ``caps`` (:func:`csdream_cli.hardware.assume`)."""
+    from csdream_cli import hardware
+
+    with contextlib.ExitStack() as stack:
+        yield lambda caps: stack.enter_context(hardware.assume(caps))
 
 
 @pytest.fixture

@@ -17,7 +17,7 @@ OBS = (16, 16, 3)
 B, T = 2, 8
 BOX = gymnasium.spaces.Box(-1.0, 1.0, (2,))
 TINY = {"cnn_depth": 4, "mlp_units": 16, "mlp_layers": 1}
-AGENT = AgentConfig(mlp_units=16, mlp_layers=1, horizon=5)
+AGENT = AgentConfig(mlp_units=16, mlp_layers=1, horizon=5, precision="fp32")  # the Agent takes a resolved precision
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -129,7 +129,7 @@ def test_behavior_gradients_never_reach_the_world_model():
 
 
 def test_world_model_loss_decreases_on_a_fixed_batch():
-    agent = make_agent(cfg=AgentConfig(mlp_units=16, mlp_layers=1), lr=1e-3)
+    agent = make_agent(cfg=AgentConfig(mlp_units=16, mlp_layers=1, precision="fp32"), lr=1e-3)
     batch = make_batch()
     ramp = torch.linspace(0, 255, OBS[0]).to(torch.uint8)
     batch["image"] = ramp.view(1, 1, -1, 1, 1).expand(B, T, *OBS).contiguous()  # a simple, learnable scene
@@ -229,12 +229,20 @@ def test_act_takes_the_policy_mode_without_exploration_and_resets_on_first():
     assert explored.shape == (3, 2) and explored.abs().max() <= 1.0
 
 
+@pytest.mark.cpu_isa  # bf16 kernels: rerun with oneDNN and ATen held to AVX2 (test_hardware.py)
 def test_bf16_precision_trains_with_finite_metrics():
     agent = make_agent(cfg=AgentConfig(mlp_units=16, mlp_layers=1, horizon=5, precision="bf16"))
     metrics = agent.train_step(make_batch())
     assert metrics["skipped_update"] == 0.0
     assert all(math.isfinite(v) for v in metrics.values())
     assert all(p.dtype == torch.float32 for p in agent.world_model.parameters())
+
+
+def test_the_agent_refuses_an_unresolved_precision_in_one_line():
+    # auto is the config's default; the builder resolves it for the device (training.build)
+    wm = make_agent().world_model
+    with pytest.raises(ConfigError, match="^the agent needs agent.precision fp32 or bf16, not 'auto'"):
+        Agent(wm, AgentConfig(mlp_units=16, mlp_layers=1), BOX, "cpu")
 
 
 def test_mismatched_action_space_is_a_config_error():

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from csdream_cli import bench, bench_data, simulators
+from csdream_cli import bench, bench_data, hardware, simulators
 from csdream_cli.config import load_config
 
 TINY = str(Path(__file__).parent / "fixtures" / "tiny.yaml")
@@ -36,6 +36,11 @@ def test_bench_prints_every_figure_and_a_json_line():
     assert replay["frame_bytes"] * 0.8 < replay["resident_bytes_per_step"] < replay["frame_bytes"] * 2 + 4096
     assert result["allocator"] in ("glibc, freed memory kept", "system default") and result["compile"] is False
     assert result["cuda_graph"] is False
+    # no --precision: the preset's agent.precision, auto, resolved for this machine as training does
+    assert result["precision_requested"] == "auto"
+    assert (result["precision"], result["precision_reason"]) == hardware.resolve_precision(
+        "auto", result["device"], hardware.probe())
+    assert "precision " + result["precision"] + ": why" in proc.stdout
     # the op-by-op step: the same FLOPs as the counted step, split into categories per phase
     phases = result["op_breakdown"]["phases"]
     assert set(phases) == {"world model", "behaviour"}
@@ -71,7 +76,7 @@ def test_cuda_graphs_without_a_gpu_are_refused_in_one_line_before_anything_runs(
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--precision", "bf61"], "error: --precision 'bf61' is not fp32 or bf16 (did you mean 'bf16'?)"),
+    (["--precision", "bf61"], "error: --precision 'bf61' is not auto, fp32 or bf16 (did you mean 'bf16'?)"),
     (["--world-model", "csrsm"], "error: --world-model 'csrsm' is not csrssm or rssm (did you mean 'csrssm'?)"),
     (["--threads", "0"], "'--threads'"),
 ])
@@ -121,19 +126,25 @@ def test_the_op_timer_sorts_ops_into_categories_and_counts_the_flops_flop_counte
     assert len(summary["top_ops"]) == 3 and summary["top_ops"][0]["seconds"] >= summary["top_ops"][-1]["seconds"]
 
 
-def test_the_bench_matrix_script_runs_both_world_models_in_both_precisions(tmp_path):
+def test_the_bench_matrix_script_runs_both_world_models_in_fp32_and_in_bf16_where_it_is_native(tmp_path):
+    # bf16 where this CPU computes it natively only: emulated, a tiny bench takes minutes (its
+    # matmul reference alone); which precisions run where: test_hardware.py
     script = Path(__file__).parents[1] / "scripts" / "bench_matrix.sh"
     env = {**os.environ, "PRESET": TINY, "ITERS": "1", "WARMUP": "0", "OUT": str(tmp_path), "DEVICE": "cpu"}
+    env.pop("PRECISIONS", None)
     proc = subprocess.run(["bash", str(script)], capture_output=True, text=True, timeout=600, env=env)
     assert proc.returncode == 0, proc.stderr
+    precisions = hardware.bench_precisions("cpu", hardware.probe())
+    expected = [(wm, p) for wm in ("csrssm", "rssm") for p in precisions]
     rows = [json.loads(line) for line in (tmp_path / "bench.jsonl").read_text().splitlines()]
-    assert [r["run"] for r in rows] == ["csrssm-fp32", "csrssm-bf16", "rssm-fp32", "rssm-bf16"]
-    assert [(r["world_model"], r["precision"]) for r in rows] == [
-        ("csrssm", "fp32"), ("csrssm", "bf16"), ("rssm", "fp32"), ("rssm", "bf16")]
+    assert [r["run"] for r in rows] == [f"{wm}-{p}" for wm, p in expected]
+    assert [(r["world_model"], r["precision"]) for r in rows] == expected
     assert all(r["env_agent_steps_per_s"] is None and "op_breakdown" in r for r in rows)
-    assert "(4 runs; JSON lines in" in proc.stdout and "csrssm-bf16" in proc.stdout
+    assert f"({len(expected)} runs; JSON lines in" in proc.stdout and "csrssm-fp32" in proc.stdout
+    assert ("bf16 skipped: " in proc.stderr) == ("bf16" not in precisions)
 
 
+@pytest.mark.cpu_isa
 def test_the_flop_counter_counts_the_observe_loops_packed_products_like_matmuls():
     from csdream_cli.world_models import sequence_grads
 

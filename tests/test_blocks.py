@@ -73,6 +73,7 @@ def test_the_fused_backward_passes_gradcheck_in_float64():
     assert torch.autograd.gradcheck(lambda v, w, b: _LayerNormSiLU.apply(v, w, b, norm.eps), (x, norm.weight, norm.bias))
 
 
+@pytest.mark.cpu_isa  # bf16 kernels: rerun with oneDNN and ATen held to AVX2 (test_hardware.py)
 def test_under_autocast_the_dense_block_is_the_plain_modules():
     torch.manual_seed(0)
     block = DenseNormAct(16, 32)
@@ -97,6 +98,7 @@ def _gru_cell(input_size: int, deter: int):
     return cell
 
 
+@pytest.mark.cpu_isa  # bf16 kernels: rerun with oneDNN and ATen held to AVX2 (test_hardware.py)
 def test_under_cpu_autocast_the_fused_gru_runs_the_plain_kernels_and_keeps_less():
     """bf16 Linear output, mixed-dtype LayerNorm, float32 gates and state: the same values and
     gradients as the modules, while keeping only the bf16 Linear output and the state."""

@@ -281,15 +281,18 @@ def test_the_emulated_graph_replays_a_step_like_running_it():
 
 
 @pytest.mark.parametrize("kind", ["csrssm", "rssm"])
-def test_a_captured_and_replayed_train_step_trains_exactly_like_the_eager_one(kind, monkeypatch):
+def test_a_captured_and_replayed_train_step_trains_exactly_like_the_eager_one(kind, monkeypatch, assume_cpu):
+    import dataclasses
+
     from test_agent import make_agent, make_batch
 
-    from csdream_cli.world_models import branch, sequence_grads
+    from csdream_cli import hardware
+    from csdream_cli.world_models import branch
 
     # the step as it runs on a GPU: resets applied at every step, the loop's products by torch.mm
     # (the packed oneDNN weights are a CPU kernel)
     monkeypatch.setattr(branch, "host_reads_are_free", lambda device: False)
-    monkeypatch.setattr(sequence_grads, "_PACKED_LINEAR", False)
+    assume_cpu(dataclasses.replace(hardware.probe(), onednn=False))
     batches = [make_batch(seed=seed) for seed in range(5)]
     batches[3]["is_first"][1, 4] = True  # an episode starts mid-sequence in a replayed batch
     batches[4]["reward"][0, 2] = float("nan")  # and a replayed world-model step is skipped on the device

@@ -1,18 +1,44 @@
-"""The observe loop's weight gradients are formed once per sequence, and equal per-step autograd's."""
+"""The observe loop's weight gradients are formed once per sequence, and equal per-step autograd's.
+
+Which per-step products run as oneDNN linears on packed weights depends on the CPU (the capability
+probe, :mod:`csdream_cli.hardware`): each branch is tested on any host by assuming a CPU without
+the kernels, and ``test_hardware.py`` reruns this module under ``ONEDNN_MAX_CPU_ISA=AVX2
+ATEN_CPU_CAPABILITY=avx2``. bf16 runs on the tiny test model only (on a CPU without native bf16
+it is emulated, at the speed of fp32 for tensors this small).
+"""
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 
 import pytest
 import torch
 import torch.nn.functional as F
 from torch.utils._python_dispatch import TorchDispatchMode
 
+from csdream_cli import hardware
 from csdream_cli.world_models import csrssm, rssm, sequence_grads
 from csdream_cli.world_models.sequence_grads import SequenceWeightGradients, linear
 
 from test_world_model_structure import B, T, make_batch, make_cs, make_rssm
+
+pytestmark = pytest.mark.cpu_isa  # rerun with oneDNN and ATen held to AVX2 (test_hardware.py)
+
+def _as(cpu: str, assume_cpu) -> hardware.CpuCapabilities:
+    """Assume ``cpu`` for the rest of the test: ``this-cpu``; ``avx2-only``, this one with oneDNN
+    and ATen held to AVX2 (no bf16 linear); ``no-onednn``, no oneDNN linear at all. Its capabilities."""
+    caps = hardware.probe()
+    if cpu == "avx2-only":
+        return assume_cpu(hardware.avx2_only(caps))
+    if cpu == "no-onednn":
+        return assume_cpu(dataclasses.replace(caps, onednn=False))
+    return caps
+
+
+def _packs_here(dtype: torch.dtype) -> bool:
+    """Whether the loop's ``dtype`` products take the packed oneDNN linear on the CPU assumed now."""
+    return sequence_grads._packs(torch.ones(1, dtype=dtype))
 
 
 @pytest.fixture(autouse=True)
@@ -37,8 +63,11 @@ def _gradients(model, batch, monkeypatch=None, module=None) -> dict[str, torch.T
 
 @pytest.mark.parametrize("packed", [False, True], ids=["torch.mm", "packed-onednn"])
 @pytest.mark.parametrize(("make", "module"), [(make_cs, csrssm), (make_rssm, rssm)], ids=["csrssm", "rssm"])
-def test_every_parameter_gets_the_gradient_per_step_autograd_gives(make, module, packed, monkeypatch):
-    monkeypatch.setattr(sequence_grads, "_PACKED_LINEAR", packed and sequence_grads._PACKED_LINEAR)
+def test_every_parameter_gets_the_gradient_per_step_autograd_gives(make, module, packed, monkeypatch, assume_cpu):
+    _as("this-cpu" if packed else "no-onednn", assume_cpu)
+    if packed and not _packs_here(torch.float32):
+        pytest.skip("this PyTorch build has no oneDNN linear")
+    assert _packs_here(torch.float32) == packed
     model, batch = make(), make_batch()
     deferred = _gradients(model, batch)
     per_step = _gradients(model, batch, monkeypatch, module)
@@ -50,9 +79,10 @@ def test_every_parameter_gets_the_gradient_per_step_autograd_gives(make, module,
             torch.testing.assert_close(deferred[name], per_step[name], rtol=1e-5, atol=1e-7, msg=name)
 
 
-@pytest.mark.skipif(not sequence_grads._packs(torch.ones(1)), reason="this PyTorch build has no oneDNN linear")
-@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16], ids=["fp32", "bf16"])
 def test_the_packed_per_step_products_are_the_matmuls_they_replace(dtype):
+    if not _packs_here(dtype):  # bf16: a CPU without AVX512BW/VL/DQ (an AVX2 host), or oneDNN held to AVX2
+        pytest.skip(f"oneDNN has no packed {dtype} linear on this CPU ({hardware.probe().summary()})")
     torch.manual_seed(0)
     weight = torch.randn(24, 40, dtype=dtype)
     slot = sequence_grads._WeightSlot(weight)
@@ -162,8 +192,9 @@ def test_the_embedding_gradient_of_the_observe_loop_is_one_stack_not_one_zero_fi
     assert next(model.encoder.parameters()).grad.abs().sum() > 0
 
 
-@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
-def test_the_loops_packed_weights_and_taps_are_freed_when_its_backward_ends(dtype, monkeypatch):
+@pytest.mark.parametrize("cpu", ["this-cpu", "avx2-only"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16], ids=["fp32", "bf16"])
+def test_the_loops_packed_weights_and_taps_are_freed_when_its_backward_ends(dtype, cpu, monkeypatch, assume_cpu):
     # a slot is in a reference cycle with its taps' autograd nodes: what it still holds after the
     # backward would stay allocated until Python's cycle collector runs (peak RSS crept up by
     # ~0.05 GiB per size-S train step when the packed weights were left there)
@@ -175,23 +206,47 @@ def test_the_loops_packed_weights_and_taps_are_freed_when_its_backward_ends(dtyp
         slots.append(self)
 
     monkeypatch.setattr(sequence_grads._WeightSlot, "__init__", recording_init)
+    _as(cpu, assume_cpu)
     model, batch = make_cs(), make_batch()
     with torch.autocast("cpu", torch.bfloat16, enabled=dtype == torch.bfloat16):
         loss, _, _ = model.loss(batch)
     used = [slot for slot in slots if slot.taps]
-    assert used and (not sequence_grads._PACKED_LINEAR or any(slot.packed for slot in used))
+    # packed weights where this CPU (as assumed) has the kernel, none where the loop takes torch.mm
+    assert used and any(slot.packed for slot in used) == _packs_here(dtype)
     loss.backward()
     assert all(not slot.packed and not slot.taps and not slot.inputs for slot in used)
 
 
-def test_where_onednn_cannot_pack_a_dtype_the_loop_falls_back_to_torch_mm(monkeypatch):
-    monkeypatch.setitem(sequence_grads._PACKED_WORKS, torch.float32, False)  # as on a CPU without the kernels
+def _tiny_loop_ops(dtype: torch.dtype) -> tuple[dict[str, int], torch.Tensor, torch.Tensor]:
+    """One deferred Linear(8, 6) step on 5 rows, forward and backward (bf16 under autocast): the
+    ops it ran, its output and F.linear's."""
     torch.manual_seed(0)
     layer = torch.nn.Linear(8, 6)
     x = torch.randn(5, 8, requires_grad=True)
-    with _OpCounts() as counts:
+    with _OpCounts() as counts, torch.autocast("cpu", torch.bfloat16, enabled=dtype == torch.bfloat16):
+        expected = F.linear(x, layer.weight, layer.bias)
         with SequenceWeightGradients(layer):
             out = linear(x, layer.weight, layer.bias)
-        out.sum().backward()
-    assert "_linear_pointwise" not in counts.calls and counts.calls.get("addmm", 0) + counts.calls.get("mm", 0) >= 2
-    torch.testing.assert_close(out, F.linear(x, layer.weight, layer.bias))
+        out.float().sum().backward()
+    return counts.calls, out, expected
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16], ids=["fp32", "bf16"])
+def test_on_a_cpu_without_onednn_kernels_for_a_dtype_the_loop_takes_torch_mm(dtype, assume_cpu):
+    # an AVX2 host has no oneDNN bf16 linear (the packing op raises there): the probe must route
+    # bf16 to torch.mm before the op is ever called; no oneDNN at all routes fp32 there too
+    _as("avx2-only" if dtype == torch.bfloat16 else "no-onednn", assume_cpu)
+    assert not _packs_here(dtype)
+    calls, out, expected = _tiny_loop_ops(dtype)
+    assert "_linear_pointwise" not in calls and calls.get("addmm", 0) + calls.get("mm", 0) >= 2
+    torch.testing.assert_close(out, expected)
+
+
+def test_where_the_probe_allows_packing_but_the_op_fails_the_loop_falls_back_to_torch_mm(monkeypatch):
+    # a build whose op is missing or raises: the one-time trial is the safety net
+    if not hardware.probe().packed_linear("float32"):
+        pytest.skip("this PyTorch build has no oneDNN")
+    monkeypatch.setitem(sequence_grads._PACKED_WORKS, torch.float32, False)  # the trial failed
+    calls, out, expected = _tiny_loop_ops(torch.float32)
+    assert "_linear_pointwise" not in calls and calls.get("addmm", 0) + calls.get("mm", 0) >= 2
+    torch.testing.assert_close(out, expected)

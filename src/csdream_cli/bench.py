@@ -142,7 +142,7 @@ def bench_config(preset: str, world_model: str | None, precision: str | None, ov
 def run_benchmark(
     preset: str = "walker_run_clean",
     world_model: str | None = "csrssm",
-    precision: str = "fp32",
+    precision: str | None = None,
     device: str = "cpu",
     iters: int = 3,
     warmup: int = 1,
@@ -158,6 +158,9 @@ def run_benchmark(
 ) -> dict[str, Any]:
     """Measure everything ``csdream bench`` prints; returns it as one dict.
 
+    ``precision``: ``auto``, ``fp32`` or ``bf16`` (``None``: the preset's ``agent.precision``), resolved
+    for the device as training resolves it; ``result["precision"]`` is the one that ran,
+    ``result["precision_requested"]`` what was asked and ``result["precision_reason"]`` why.
     ``op_breakdown``: one more step under :class:`~csdream_cli.op_timing.OpTimer`, whose summary
     (time, calls and GFLOP/s per op category and the slowest ops) is ``result["op_breakdown"]``.
     ``cuda_graph``: ``agent.cuda_graph``; the steps until the capture are extra warm-up, and only
@@ -187,15 +190,17 @@ def run_benchmark(
     obs_shape, space = data["obs_shape"], data["action_space"]
     adim, discrete = action_dim(space), isinstance(space, Discrete)
     agent = build_agent(cfg, obs_shape, space, torch_device)
+    precision = agent.cfg.precision  # what auto resolved to on this device
     batch = random_batch(cfg, obs_shape, adim, discrete, torch_device)
     result: dict[str, Any] = {
         "preset": preset, "world_model": cfg.world_model.name, "variant": getattr(cfg.world_model.params, "variant", ""),
-        "precision": precision, "device": str(torch_device), "threads": torch.get_num_threads(),
+        "precision": precision, "precision_requested": cfg.agent.precision, "precision_reason": agent.precision_reason,
+        "device": str(torch_device), "threads": torch.get_num_threads(),
         "compile": cfg.agent.compile, "cuda_graph": cfg.agent.cuda_graph, "allocator": allocator,
         "batch": [cfg.train.batch_size, cfg.train.batch_length, *obs_shape], "iters": iters, "warmup": warmup,
     }
     result["parameters"] = parameter_counts(agent)
-    log(f"benchmarking {cfg.world_model.name} ({result['variant']}) {precision} on {torch_device}, "
+    log(f"benchmarking {cfg.world_model.name} ({result['variant']}) {precision} ({agent.precision_reason}) on {torch_device}, "
         f"batch {cfg.train.batch_size}x{cfg.train.batch_length}, {torch.get_num_threads()} threads, "
         f"compile {'on' if cfg.agent.compile else 'off'}, allocator: {allocator}")
     wm_times, beh_times, step_times, matmul_rates, peak_after = [], [], [], [], []
@@ -287,6 +292,8 @@ def render(result: dict[str, Any], console) -> None:
     table = Table(title=f"csdream bench: {result['world_model']} {result['precision']} on {result['device']}{compiled}")
     table.add_column("figure")
     table.add_column("value", justify="right")
+    if result.get("precision_reason"):
+        table.add_row(f"precision {result['precision']}: why", escape(result["precision_reason"]))
     for key in ("world_model_update", "behavior_update", "train_step"):
         s = result[key]
         if s is None:  # a CUDA-graph replay times whole steps only

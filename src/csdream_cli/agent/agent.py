@@ -106,6 +106,11 @@ class Agent:
         cfg: behaviour settings.
         action_space: the environment's action space (``Discrete`` or 1-D ``Box`` in [-1, 1]).
         device: where every network lives and every update runs.
+        precision_reason: why ``cfg.precision`` was chosen, for logs (``run.json``, ``bench``).
+
+    ``cfg.precision`` must be ``fp32`` or ``bf16``: whoever builds the agent resolves
+    ``agent.precision: auto`` for the device first (:func:`csdream_cli.hardware.choose_precision`;
+    :func:`csdream_cli.training.build.build_agent` does).
     """
 
     def __init__(
@@ -114,8 +119,16 @@ class Agent:
         cfg: AgentConfig,
         action_space: gymnasium.spaces.Space,
         device: torch.device | str = "cpu",
+        precision_reason: str | None = None,
     ) -> None:
+        if cfg.precision not in ("fp32", "bf16"):
+            raise ConfigError(
+                f"the agent needs agent.precision fp32 or bf16, not '{cfg.precision}': resolve it for the device "
+                "first (csdream_cli.hardware.choose_precision; training.build.build_agent does)"
+            )
         self.cfg = cfg
+        #: why this precision (``cfg.precision``) runs: ``auto``'s choice for the hardware, or as asked
+        self.precision_reason = precision_reason or f"agent.precision: {cfg.precision}"
         self.device = torch.device(device)
         self.action_size, self.discrete = action_spec(action_space)
         if (self.action_size, self.discrete) != (world_model.action_size, world_model.discrete_actions):

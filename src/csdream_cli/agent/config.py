@@ -39,8 +39,11 @@ class AgentConfig(PluginConfig):
     actor_grad: Literal["auto", "dynamics", "reinforce"] = Field(
         "auto", description="actor gradient: auto = dynamics (backprop) for continuous, reinforce for discrete actions"
     )
-    precision: Literal["fp32", "bf16"] = Field(
-        "fp32", description="bf16 autocasts the networks' matmuls/convs; distributions, KLs and returns stay fp32"
+    precision: Literal["auto", "fp32", "bf16"] = Field(
+        "auto",
+        description="bf16 autocasts the networks' matmuls/convs (distributions, KLs and returns stay fp32); "
+        "auto: bf16 on CUDA devices and CPUs that compute it natively (AMX-BF16, AVX512-BF16), fp32 otherwise. "
+        "bf16 on a CPU without native bf16 runs emulated, many times slower, with a warning",
     )
 
     compile: bool = Field(

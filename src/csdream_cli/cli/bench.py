@@ -7,6 +7,7 @@ import json
 import typer
 
 from ..errors import ConfigError, did_you_mean
+from ..hardware import PRECISIONS
 from .common import console, handle_errors, set_option
 
 
@@ -14,7 +15,10 @@ from .common import console, handle_errors, set_option
 def bench(
     preset: str = typer.Option("walker_run_clean", "--preset", "-p", help="preset whose shapes and sizes are benchmarked"),
     world_model: str = typer.Option("csrssm", "--world-model", help="csrssm | rssm"),
-    precision: str = typer.Option("fp32", "--precision", help="fp32 | bf16 (autocast where safe)"),
+    precision: str = typer.Option(
+        None, "--precision",
+        help="auto | fp32 | bf16 (bf16 autocasts where safe; auto: bf16 where the hardware computes it natively, "
+             "else fp32; default: the preset's agent.precision, auto unless it sets one)"),
     device: str = typer.Option("auto", "--device", help="auto (CUDA when present) | cpu | cuda | cuda:N"),
     iters: int = typer.Option(3, "--iters", min=1, help="timed train steps"),
     warmup: int = typer.Option(1, "--warmup", min=0, help="untimed train steps first"),
@@ -34,8 +38,8 @@ def bench(
 
     if world_model not in ("csrssm", "rssm"):
         raise ConfigError(f"--world-model '{world_model}' is not csrssm or rssm{did_you_mean(world_model, ('csrssm', 'rssm'))}")
-    if precision not in ("fp32", "bf16"):
-        raise ConfigError(f"--precision '{precision}' is not fp32 or bf16{did_you_mean(precision, ('fp32', 'bf16'))}")
+    if precision is not None and precision not in PRECISIONS:
+        raise ConfigError(f"--precision '{precision}' is not auto, fp32 or bf16{did_you_mean(precision, PRECISIONS)}")
     result = run_benchmark(preset, world_model, precision, device, iters, warmup, overrides, env_steps,
                            threads, log=lambda msg: console.print(msg, highlight=False), compile=compile,
                            replay_steps=replay_steps, replay_memmap=replay_memmap, op_breakdown=op_breakdown,

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from ..config import ResolvedConfig, load_config, resolve_dict, validate
@@ -31,6 +32,12 @@ def config_changes(old: dict[str, Any], new: dict[str, Any]) -> dict[str, tuple[
     """Dotted keys whose values differ between two resolved configs."""
     a, b = _flatten(old), _flatten(new)
     return {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)}
+
+
+#: config keys (prefixes) a resumed run may change: the loop's settings, the device, and the precision
+#: (parameters and optimiser state are float32 whatever it is; a run made before ``auto`` became
+#: the default saved ``agent.precision: fp32``)
+RESUMABLE_CHANGES = ("train.", "device", "agent.precision")
 
 
 def default_run_dir(preset: str, seed: int) -> Path:
@@ -61,7 +68,7 @@ def resolve_run(
                     "is refused: use a new --run-dir"
                 )
         changed = {k: v for k, v in config_changes(saved.raw, wanted.raw).items() if k != "description"}
-        refused = {k: v for k, v in changed.items() if not k.startswith(("train.", "device"))}
+        refused = {k: v for k, v in changed.items() if not k.startswith(RESUMABLE_CHANGES)}
         if refused:
             key, (old_v, new_v) = next(iter(refused.items()))
             more = f" (and {len(refused) - 1} more)" if len(refused) > 1 else ""
@@ -103,6 +110,8 @@ def train(
     # written: a missing video folder, an image size the encoder cannot take or a checkpoint of
     # another world model fails here, leaving no half-made run folder and an existing one as it was.
     trainer = Trainer(cfg, RunDir(path), torch_device, console)
+    # agent.precision as resolved for this device (auto: bf16 where the hardware computes it natively)
+    precision = {"precision": trainer.agent.cfg.precision, "precision_reason": trainer.agent.precision_reason}
     try:
         if resuming:
             console.print(f"resuming run [bold]{path}[/]", highlight=False, soft_wrap=True)
@@ -118,11 +127,14 @@ def train(
             )
             console.print(f"new run [bold]{path}[/] ({cfg.world_model.name} on {cfg.simulator.name}, "
                           f"device {torch_device})", highlight=False, soft_wrap=True)
+        console.print(f"precision {precision['precision']}: {escape(precision['precision_reason'])}",
+                      highlight=False, soft_wrap=True)
         with run.lock():
+            run.update_info(**precision)
             run.update_info(simulator_info=getattr(trainer.env, "run_info", {}), device=str(torch_device),
                             status="running")
             try:
-                summary = trainer.train(cfg.train.steps, show_progress=progress)
+                summary = {**trainer.train(cfg.train.steps, show_progress=progress), **precision}
             except CsdreamError as exc:
                 _mark(run, status="interrupted" if isinstance(exc, TrainingInterrupted) else "failed", error=str(exc))
                 raise
@@ -145,7 +157,7 @@ def _mark(run: RunDir, **fields: Any) -> None:
 def _print_summary(summary: dict[str, Any]) -> None:
     table = Table(title="training summary", show_header=False)
     for key in ("run_dir", "env_steps", "updates", "episodes", "last_return", "resumed_from", "skipped_updates",
-                "seconds"):
+                "seconds", "precision", "precision_reason"):
         value = summary.get(key)
         if isinstance(value, float):
             value = f"{value:.2f}"

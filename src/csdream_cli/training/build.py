@@ -16,12 +16,21 @@ from .checkpoint import check_compatible, load_agent_state, load_checkpoint
 
 
 def build_agent(cfg: ResolvedConfig, obs_shape: tuple[int, ...], action_space: gym.Space, device: torch.device) -> Any:
-    """The world model named by ``cfg`` wrapped in a DreamerV3 behaviour-learning agent."""
-    from ..agent import Agent
+    """The world model named by ``cfg`` wrapped in a DreamerV3 behaviour-learning agent.
 
+    ``agent.precision`` is resolved here, once, for ``device`` (``auto``: bf16 where the hardware
+    computes it natively, see :func:`csdream_cli.hardware.resolve_precision`; an explicit ``bf16``
+    that would be emulated warns once): the agent gets ``fp32`` or ``bf16`` (``agent.cfg.precision``)
+    and the reason (``agent.precision_reason``).
+    """
+    from ..agent import Agent
+    from ..hardware import choose_precision
+
+    precision, reason = choose_precision(cfg.agent.precision, device)
     plugin = registry.get("world_model", cfg.world_model.name)
     world_model = plugin.factory(cfg.world_model.params, obs_shape=tuple(obs_shape), action_space=action_space)
-    return Agent(world_model, cfg.agent, action_space, device)
+    agent_cfg = cfg.agent.model_copy(update={"precision": precision})
+    return Agent(world_model, agent_cfg, action_space, device, precision_reason=reason)
 
 
 @dataclass

@@ -20,7 +20,10 @@ on weights packed once per loop (``mkldnn._reorder_linear_weight``, the packing 
 inductor applies to frozen weights): the weight is constant for the whole loop and its backward,
 and each of the 64 steps reuses the packed copy instead of repacking it. A 16-row product takes
 2-5x less time than ``torch.mm`` in fp32 (MKL's small-row sgemm) and ~25% less in bf16 on the
-2-core machines; the values differ from ``torch.mm`` by summation order only.
+2-core machines; the values differ from ``torch.mm`` by summation order only. Which dtypes pack is
+the capability probe's decision (:meth:`csdream_cli.hardware.CpuCapabilities.packed_linear`): on a
+CPU without AVX-512 (or AVX-NE-CONVERT), or under ``ONEDNN_MAX_CPU_ISA=AVX2``, bf16 products take
+``torch.mm``.
 """
 
 from __future__ import annotations
@@ -30,19 +33,21 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .. import hardware
+
 _ACTIVE: contextvars.ContextVar[dict[int, _WeightSlot] | None] = contextvars.ContextVar(
     "csdream_sequence_weight_gradients", default=None
 )
 
 
-#: oneDNN linear on packed weights (CPU builds of PyTorch; see the module docstring)
-_PACKED_LINEAR = torch.backends.mkldnn.is_available()
 _PACKED_WORKS: dict[torch.dtype, bool] = {}
+_DTYPE_NAMES = {torch.float32: "float32", torch.bfloat16: "bfloat16"}
 
 
 def _packed_linear_works(dtype: torch.dtype) -> bool:
     """Whether this build's oneDNN packs and multiplies ``dtype`` weights (tried once, on a tiny
-    product checked against ``torch.mm``): a CPU without the kernels falls back to ``torch.mm``."""
+    product checked against ``torch.mm``), where the capability probe says the CPU has the kernels:
+    a safety net for a build whose op is missing or raises."""
     if dtype not in _PACKED_WORKS:
         try:
             x, w = torch.ones(2, 3, dtype=dtype), torch.ones(4, 3, dtype=dtype)
@@ -55,7 +60,11 @@ def _packed_linear_works(dtype: torch.dtype) -> bool:
 
 
 def _packs(x: Tensor) -> bool:
-    return (_PACKED_LINEAR and x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16)
+    """Whether ``x``'s per-step products run as oneDNN linears on packed weights: on the CPU, where
+    :func:`csdream_cli.hardware.probe` says oneDNN has a kernel for the dtype (float32 with any
+    oneDNN build; bfloat16 needs AVX512BW/VL/DQ or AVX-NE-CONVERT) and the op works; else ``torch.mm``."""
+    name = _DTYPE_NAMES.get(x.dtype)
+    return (name is not None and x.device.type == "cpu" and hardware.probe().packed_linear(name)
             and _packed_linear_works(x.dtype))
 
 
