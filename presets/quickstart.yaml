@@ -1,40 +1,53 @@
-# A meaningful CsDreamer run in a few minutes on 2 CPU cores, offline: Cartpole Balance with the
-# embedded synthetic video distractor, 32x32 frames, tiny networks and a low train ratio.
-# Not a paper setting: for the paper's, use walker_run_gb and friends.
-extends: dmc_base
-description: few-minute CPU demo (cartpole-balance + synthetic distractor, tiny networks)
+# The README's first command: CsDreamer learns the embedded reach2d task (a point agent steered to a
+# visible random target) behind the embedded synthetic video distractor, in minutes on 2 CPU cores,
+# offline. Not a paper setting (for those: walker_run_gb and friends). Why these choices
+# (docs/learning.md, section 3):
+#  - reach2d, not a DMC task: no DMC task is learned from pixels in minutes on 2 cores;
+#  - 16x16 frames and a large agent disc (simulator default): with a small disc the world model
+#    reconstructs the background and never represents the agent;
+#  - 3 moving shapes over the synthetic texture (its default is 6);
+#  - discount 0.9: the task is myopic (the best action is always "towards the target") and its
+#    episodes are 100 steps, so a 10-step horizon is enough and the critic has little to learn;
+#  - world-model lr 1e-3 (DreamerV3: 1e-4) for tiny networks and few updates.
+description: few-minute CPU demo that learns (reach2d + synthetic distractor, tiny networks)
+seed: 0
+device: auto
 simulator:
-  task: cartpole-balance
-  image_size: 32
-  render_quality: fast
+  name: reach2d
+  image_size: 16
+  episode_length: 100
   distractor:
     name: synthetic
-    compositor: segmentation
+    num_shapes: 3
 world_model:
+  name: csrssm
+  variant: csdreamer
+  lambda_mi: 1.0
   s_stoch: 8
   s_classes: 8
-  s_deter: 128
-  s_hidden: 128
+  s_deter: 64
+  s_hidden: 64
   c_stoch: 8
   c_classes: 8
   c_deter: 64
   c_hidden: 64
-  cnn_depth: 8
-  mlp_units: 128
-  lr: 3.0e-4                # higher than DreamerV3's 1e-4: tiny networks, few updates
+  cnn_depth: 16
+  mlp_units: 64
+  lr: 1.0e-3
 agent:
-  mlp_units: 128
+  discount: 0.9
+  mlp_units: 64
   actor_lr: 1.0e-4
   critic_lr: 1.0e-4
 train:
-  steps: 6000
+  steps: 5000
   batch_size: 16
   batch_length: 16
-  train_ratio: 64           # 0.25 updates per agent step
-  prefill: 1000
+  train_ratio: 128          # 0.5 updates per agent step
+  prefill: 500
   replay_capacity: 100000
-  eval_every: 3000
-  eval_episodes: 2
+  eval_every: 1000
+  eval_episodes: 10
   checkpoint_every: 1000
   log_every: 500
   threads: 1                # tiny networks: one thread beats two (no OpenMP barriers per small op)

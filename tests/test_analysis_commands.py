@@ -39,11 +39,43 @@ def test_training_wrote_checkpoints_replay_and_falling_world_model_loss(tiny_run
 def test_eval_writes_mean_and_std_of_the_episode_returns(tiny_run):
     proc = _csdream("eval", str(tiny_run), "--episodes", "2", "--video")
     result = json.loads((tiny_run / "eval" / "400.json").read_text())
-    assert len(result["returns"]) == 2 and result["policy"] == "mode"
+    assert len(result["returns"]) == 2 and result["policy"] == "sample"  # the run's train.eval_policy
     assert result["return_mean"] == pytest.approx(np.mean(result["returns"]))
     assert result["return_std"] == pytest.approx(np.std(result["returns"]))
     assert (tiny_run / "eval" / "400.mp4").stat().st_size > 1000
     assert "±" in proc.stdout
+
+
+def test_eval_policy_mode_is_recorded_and_the_same_seed_gives_the_same_returns(tiny_run):
+    results = []
+    for _ in range(2):
+        proc = _csdream("eval", str(tiny_run), "--episodes", "1", "--policy", "mode")
+        results.append(json.loads((tiny_run / "eval" / "400.json").read_text()))
+        assert "mode" in proc.stdout
+    assert [r["policy"] for r in results] == ["mode", "mode"] and results[0]["returns"] == results[1]["returns"]
+    bad = _csdream("eval", str(tiny_run), "--policy", "mod", check=False)
+    assert bad.returncode == 2 and "did you mean 'mode'" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_training_episodes_are_saved_with_the_true_state(tiny_run):
+    from csdream_cli.training.replay import Replay
+
+    for path in Replay.episode_files(tiny_run / "replay"):
+        episode = Replay.read_episode(path)
+        assert episode["true_state"].shape == (len(episode["reward"]), 4)  # cartpole: 2 qpos + 2 qvel
+        assert list(episode["true_state_names"]) == ["qpos/slider", "qpos/hinge_1", "qvel/slider", "qvel/hinge_1"]
+
+
+def test_probe_on_another_runs_last_training_episodes(tiny_run, tmp_path):
+    proc = _csdream("probe", str(tiny_run), "--data", str(tiny_run), "--last", "2", "--k", "3")
+    result = json.loads((tiny_run / "probe" / "r2_400.json").read_text())
+    assert result["data"] == {"source": "replay", "run": str(tiny_run), "last": 2} and result["episodes"] == 2
+    by_state = result["results"][0]["s_r2_by_state"]  # the R² of each true-state variable, by name
+    assert set(by_state) <= {"qpos/slider", "qpos/hinge_1", "qvel/slider", "qvel/hinge_1"} and by_state
+    assert result["results"][0]["s_r2"] == pytest.approx(np.mean(list(by_state.values())))
+    assert "last 2 training episodes" in proc.stdout
+    missing = _csdream("probe", str(tiny_run), "--data", str(tmp_path), "--episodes-from", "replay", check=False)
+    assert missing.returncode != 0 and "Traceback" not in missing.stderr
 
 
 def test_eval_on_held_out_videos_needs_a_split(tiny_run):
@@ -51,14 +83,21 @@ def test_eval_on_held_out_videos_needs_a_split(tiny_run):
     assert proc.returncode == 2 and "no train/eval split" in proc.stderr and "Traceback" not in proc.stderr
 
 
-def test_probe_reports_r2_from_s_and_c_for_every_checkpoint(tiny_run):
-    _csdream("probe", str(tiny_run), "--episodes", "3", "--k", "3", "--all-checkpoints")
+def test_probe_reports_r2_from_s_and_c_for_every_checkpoint_on_one_fixed_data_set(tiny_run):
+    _csdream("probe", str(tiny_run), "--k", "3", "--all-checkpoints", "--last", "3")
     curve = json.loads((tiny_run / "probe" / "r2_curve.json").read_text())
     steps = [r["step"] for r in curve["results"]]
     assert steps == sorted(steps) and len(steps) >= 2
     for row in curve["results"]:
         assert -10 < row["s_r2"] <= 1 and -10 < row["c_r2"] <= 1
+    assert curve["data"]["source"] == "replay" and curve["episodes"] == 3  # the default with --all-checkpoints
     assert (tiny_run / "probe" / "r2_curve.png").stat().st_size > 5000
+
+
+def test_probe_rollout_mode_collects_episodes_of_the_checkpoints_policy(tiny_run):
+    _csdream("probe", str(tiny_run), "--episodes", "3", "--k", "3", "--episodes-from", "rollout")
+    result = json.loads((tiny_run / "probe" / "r2_400.json").read_text())
+    assert result["data"]["source"] == "rollout" and result["episodes"] == 3
     assert (tiny_run / "probe" / "episodes.npz").is_file()
 
 
@@ -93,6 +132,7 @@ def test_ablate_runs_a_two_run_sweep_and_reports_it(tmp_path):
     summary = json.loads((sweep / "report" / "summary.json").read_text())
     variants = sorted(group["variant"] for group in summary["groups"])
     assert variants == ["csdreamer", "dreamer"]
+    assert {group["eval_policy"] for group in summary["groups"]} == {"sample"}  # how the returns were evaluated
     assert (sweep / "report" / "learning_curves.png").stat().st_size > 5000
     again = _csdream(*args)  # finished runs are skipped, not re-run
     assert "2 finished, 0 to resume, 0 new" in again.stdout

@@ -17,7 +17,10 @@ from csdream_cli.simulators import build_simulator
 from csdream_cli.simulators.conformance import ConformanceError, check_simulator
 
 #: Settings that make each built-in simulator small and quick to check.
-QUICK: dict[str, dict[str, Any]] = {"dmc": {"image_size": 32, "render_quality": "fast", "episode_length": 8}}
+QUICK: dict[str, dict[str, Any]] = {
+    "dmc": {"image_size": 32, "render_quality": "fast", "episode_length": 8},
+    "reach2d": {"image_size": 16, "episode_length": 8},
+}
 
 
 @pytest.mark.parametrize("name", registry.names("simulator"))

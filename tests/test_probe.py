@@ -49,3 +49,14 @@ def test_probe_dataset_round_trips(tmp_path):
     data.save(tmp_path / "d.npz")
     back = ProbeData.load(tmp_path / "d.npz")
     assert back.state_names == ["a", "b", "c"] and back.true_state.shape == (2, 5, 3)
+
+
+def test_r2_by_dimension_separates_an_encoded_variable_from_one_the_features_ignore():
+    from csdream_cli.analysis.probe import knn_r2_by_dimension
+
+    rng = np.random.default_rng(0)
+    encoded = rng.normal(size=(20, 30, 1))
+    per_episode = np.repeat(rng.normal(size=(20, 1, 1)), 30, axis=1)  # constant within an episode
+    by_dim = knn_r2_by_dimension(encoded, np.concatenate([encoded, per_episode], -1), k=3)
+    assert by_dim[0] > 0.9 and by_dim[1] < 0.2
+    assert knn_r2(encoded, np.concatenate([encoded, per_episode], -1), k=3) == pytest.approx(np.mean(list(by_dim.values())))

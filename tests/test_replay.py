@@ -93,3 +93,54 @@ def test_an_empty_ring_costs_no_memory_until_frames_are_written():
     replay.image[:10_000] = 1  # 123 MB written
     written = current_memory_gib()["anon"] - before
     assert 0.10 < written < 0.20
+
+
+def _fill_with_states(replay: Replay, lengths: list[int]) -> None:
+    step = 0
+    for ep, length in enumerate(lengths):
+        for t in range(length):
+            image = np.full((4, 4, 3), (ep * 10 + t) % 256, np.uint8)
+            state = np.array([ep, t, ep * t], np.float32)
+            replay.add(image, np.full(2, t, np.float32), float(t), t == 0, False, state)
+        step += length
+        replay.finish_episode(step)
+
+
+def test_the_true_state_round_trips_through_saved_episodes_and_never_enters_a_batch(tmp_path):
+    replay = Replay(100, (4, 4, 3), 2, tmp_path, true_state_names=["episode", "t", "product"])
+    _fill_with_states(replay, [5, 7])
+    saved = Replay.read_episode(Replay.episode_files(tmp_path)[1])
+    np.testing.assert_array_equal(saved["true_state"], [[1, t, t] for t in range(7)])
+    assert list(saved["true_state_names"]) == ["episode", "t", "product"]
+    again = Replay(100, (4, 4, 3), 2, tmp_path)
+    again.load()
+    np.testing.assert_array_equal(again.true_state[:12], replay.true_state[:12])
+    assert again.true_state_names == ["episode", "t", "product"]
+    assert "true_state" not in again.sample(2, 3, np.random.default_rng(0))
+
+
+def test_a_simulator_without_a_true_state_stores_none():
+    replay = Replay(50, (4, 4, 3), 2)
+    _fill(replay, [5])
+    assert replay.true_state is None
+
+
+def test_probe_data_from_replay_is_exactly_the_last_episodes(tmp_path):
+    from csdream_cli.analysis.probe import ProbeData
+    from csdream_cli.errors import CsdreamError
+
+    replay = Replay(100, (4, 4, 3), 2, tmp_path, true_state_names=["episode", "t", "product"])
+    _fill_with_states(replay, [6, 5, 8, 7])
+    data = ProbeData.from_replay(tmp_path, last=2)
+    files = Replay.episode_files(tmp_path)[-2:]
+    episodes = [Replay.read_episode(f) for f in files]
+    assert data.image.shape[:2] == (2, 7)  # cut to the shorter of the two
+    for i, episode in enumerate(episodes):
+        np.testing.assert_array_equal(data.image[i], episode["image"][:7])
+        np.testing.assert_array_equal(data.true_state[i], episode["true_state"][:7])
+        np.testing.assert_array_equal(data.action[i], episode["action"][:7])
+    assert data.state_names == ["episode", "t", "product"]
+    old = tmp_path / "old"
+    _fill(Replay(50, (4, 4, 3), 2, old), [5])
+    with pytest.raises(CsdreamError, match="true state"):
+        ProbeData.from_replay(old, last=20)

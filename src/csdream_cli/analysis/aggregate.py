@@ -207,10 +207,14 @@ class RunRecord:
     return_source: str | None
     mi_upper_bound: float | None
     curve: tuple[np.ndarray, np.ndarray]
+    #: how its evaluations chose actions (``sample`` or ``mode``; runs made before csdream recorded
+    #: ``eval_policy`` in ``run.json`` evaluated with the mode)
+    eval_policy: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return {"name": self.name, "variant": self.variant, "lambda_mi": self.lambda_mi, "seed": self.seed,
-                "dir": str(self.dir), "status": self.status, "last_step": self.last_step,
+                "dir": str(self.dir), "status": self.status, "eval_policy": self.eval_policy,
+                "last_step": self.last_step,
                 "final_return": _num(self.final_return), "return_source": self.return_source,
                 "mi_upper_bound": _num(self.mi_upper_bound)}
 
@@ -250,6 +254,7 @@ def read_run(entry: dict[str, Any], last_k: int = LAST_K) -> RunRecord:
         name=str(entry["name"]), variant=str(entry["variant"]), lambda_mi=None if lam is None else float(lam),
         seed=int(entry["seed"]), dir=path, status=info.get("status"), last_step=logged, final_return=value,
         return_source=source, mi_upper_bound=final_mi_bound(rows, last_k), curve=(steps, values),
+        eval_policy=info.get("eval_policy", "mode") if info else None,
     )
 
 
@@ -271,6 +276,7 @@ def _group_row(key: tuple[str, float | None], members: list[RunRecord], confiden
     return {
         "variant": key[0], "lambda_mi": key[1], "label": group_label(*key), "runs": len(members),
         "finished": sum(r.status == "finished" for r in members),
+        "eval_policy": " ".join(sorted({r.eval_policy for r in members if r.eval_policy})) or None,
         "seeds": [r.seed for r in members if r.final_return is not None],
         "last_step_min": min(r.last_step for r in members), "last_step_max": max(r.last_step for r in members),
         **describe(returns, confidence).as_dict("return"),
@@ -334,7 +340,7 @@ def summarize(sweep_dir: Path, *, last_k: int = LAST_K, grid_points: int = GRID_
 
 REPORT = "report"
 SUMMARY_COLUMNS = (
-    "variant", "lambda_mi", "label", "runs", "finished", "seeds", "last_step_min", "last_step_max",
+    "variant", "lambda_mi", "label", "runs", "finished", "eval_policy", "seeds", "last_step_min", "last_step_max",
     "return_n", "return_mean", "return_std", "return_ci_low", "return_ci_high",
     "mi_upper_bound_n", "mi_upper_bound_mean", "mi_upper_bound_std", "mi_upper_bound_ci_low", "mi_upper_bound_ci_high",
 )

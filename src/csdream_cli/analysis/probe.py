@@ -44,6 +44,52 @@ class ProbeData:
             raise CsdreamError(f"probe dataset {path} cannot be read: {exc}") from None
 
 
+    @classmethod
+    def from_replay(cls, directory, last: int) -> ProbeData:
+        """The last ``last`` training episodes a run saved in ``directory`` (its ``replay/``) with
+        their true states: the paper's probe data, "the last 20 sampled episodes from a previous
+        training process" (Appendix E.6). Episodes are cut to the shortest one's length.
+
+        Raises :class:`CsdreamError` if the folder holds no episode with a true state (a run made
+        before true states were stored, or a simulator without one), or a damaged episode.
+        """
+        import zipfile
+        from pathlib import Path
+
+        from ..training.replay import TRUE_STATE, TRUE_STATE_NAMES, Replay
+
+        directory = Path(directory)
+        files = Replay.episode_files(directory)
+        if not files:
+            raise CsdreamError(f"{directory} holds no saved training episodes")
+        episodes, names = [], None
+        for path in reversed(files):
+            try:
+                episode = Replay.read_episode(path)
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+                raise CsdreamError(f"training episode {path} cannot be read ({type(exc).__name__}: {exc})") from None
+            if TRUE_STATE not in episode:
+                continue
+            names = names or [str(n) for n in episode.get(TRUE_STATE_NAMES, [])]
+            episodes.append(episode)
+            if len(episodes) == last:
+                break
+        if not episodes:
+            raise CsdreamError(
+                f"none of the {len(files)} episodes in {directory} has a true state (saved by an older csdream, "
+                "or the simulator reports none); probe with --episodes-from rollout instead"
+            )
+        episodes.reverse()  # oldest first, as they were collected
+        length = min(len(e["reward"]) for e in episodes)
+        dims = episodes[0][TRUE_STATE].shape[-1]
+        return cls(
+            image=np.stack([e["image"][:length] for e in episodes]),
+            action=np.stack([e["action"][:length] for e in episodes]).astype(np.float32),
+            true_state=np.stack([e[TRUE_STATE][:length] for e in episodes]).astype(np.float32),
+            state_names=names if names and len(names) == dims else [f"state_{j}" for j in range(dims)],
+        )
+
+
 def collect(agent: Any, env: Any, episodes: int, seed: int, device: torch.device, progress=None) -> ProbeData:
     """Roll out ``episodes`` evaluation episodes, recording frames and true states."""
     from ..training.evaluate import rollout
@@ -89,8 +135,17 @@ def knn_r2(features: np.ndarray, targets: np.ndarray, k: int = 5, test_fraction:
     """R² of a KNN regressor from ``features [N, T, F]`` to ``targets [N, T, D]`` on held-out episodes.
 
     Target dimensions are standardised (constant ones dropped) and R² is averaged over them, so
-    every state variable counts equally whatever its unit.
+    every state variable counts equally whatever its unit (:func:`knn_r2_by_dimension` gives each).
     """
+    return float(np.mean(list(knn_r2_by_dimension(features, targets, k, test_fraction, seed).values())))
+
+
+def knn_r2_by_dimension(
+    features: np.ndarray, targets: np.ndarray, k: int = 5, test_fraction: float = 0.2, seed: int = 0
+) -> dict[int, float]:
+    """:func:`knn_r2` of each non-constant target dimension (by index). A variable that is constant
+    within an episode and drawn anew each episode (a target position, say) has R² near -1 on
+    held-out episodes unless the features tell it apart from the training episodes' values."""
     from sklearn.metrics import r2_score
     from sklearn.neighbors import KNeighborsRegressor
 
@@ -114,4 +169,5 @@ def knn_r2(features: np.ndarray, targets: np.ndarray, k: int = 5, test_fraction:
     y_test = (y_test[:, keep] - mean[keep]) / std[keep]
     k = max(1, min(k, len(x_train)))
     model = KNeighborsRegressor(n_neighbors=k).fit(x_train, y_train)
-    return float(r2_score(y_test, model.predict(x_test), multioutput="uniform_average"))
+    scores = r2_score(y_test, model.predict(x_test), multioutput="raw_values")
+    return {int(j): float(v) for j, v in zip(np.flatnonzero(keep), np.atleast_1d(scores))}

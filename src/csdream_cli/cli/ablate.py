@@ -219,8 +219,11 @@ def summary_table(summary: dict[str, Any]) -> Table:
         table.add_row(g["label"], f"{g['return_n']}/{g['runs']}", spread(g["return_mean"], g["return_std"], ".1f", ".1f"),
                       ci, spread(g["mi_upper_bound_mean"], g["mi_upper_bound_std"], ".3g", ".2g"))
         unfinished += g["runs"] - g["finished"]
+    policies = sorted({p for g in summary["groups"] for p in (g.get("eval_policy") or "").split()})
+    notes = [f"evaluation actions: {' and '.join(policies)}"] if policies else []
     if unfinished:
-        table.caption = f"{unfinished} run(s) not finished yet: their latest values are included"
+        notes.append(f"{unfinished} run(s) not finished yet: their latest values are included")
+    table.caption = "; ".join(notes) or None
     return table
 
 

@@ -9,7 +9,7 @@ import typer
 from rich.progress import Progress
 from rich.table import Table
 
-from ..errors import ConfigError
+from ..errors import ConfigError, did_you_mean
 from ..rundir import atomic_write_json
 from .common import console, handle_errors
 
@@ -24,6 +24,20 @@ def _check_split(cfg, split: str) -> None:
         )
 
 
+POLICIES = ("sample", "mode")
+
+
+def _policy(policy: str | None, explore: bool, default: str) -> str:
+    """The evaluation's action choice: ``--policy``, ``--explore`` (= sample), else the run's default."""
+    if policy is None:
+        return "sample" if explore else default
+    if policy not in POLICIES:
+        raise ConfigError(f"--policy '{policy}' is not one of {', '.join(POLICIES)}{did_you_mean(policy, POLICIES)}")
+    if explore and policy != "sample":
+        raise ConfigError(f"--explore samples actions, and --policy {policy} asks for the mode: give one of them")
+    return policy
+
+
 @handle_errors
 def evaluate(
     run_dir: Path = typer.Argument(..., help="a run directory made by 'csdream train'"),
@@ -32,10 +46,14 @@ def evaluate(
     video: bool = typer.Option(False, "--video", help="also write an MP4 of the first episode (what the agent saw)"),
     seed: int = typer.Option(None, "--seed", help="evaluation seed (default: the run's seed)"),
     distractor_split: str = typer.Option("train", "--distractor-split", help="train | eval: background videos to use (Appendix E.4)"),
-    explore: bool = typer.Option(False, "--explore", help="sample actions instead of the deterministic policy mode"),
+    policy: str = typer.Option(None, "--policy", help="sample | mode: how actions are chosen (default: the run's train.eval_policy)"),
+    explore: bool = typer.Option(False, "--explore", help="the same as --policy sample"),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
 ) -> None:
-    """Evaluate a checkpoint: prints mean ± std return and writes eval/<step>.json (and .mp4 with --video)."""
+    """Evaluate a checkpoint: prints mean ± std return and writes eval/<step>.json (and .mp4 with --video).
+
+    Actions are sampled from the policy (DreamerV3 v1) or its mode, as the run's ``train.eval_policy``
+    says unless ``--policy`` does; the JSON records which (``policy``)."""
     from ..config import validate
     from ..media import write_mp4
     from ..rundir import RunDir
@@ -47,9 +65,13 @@ def evaluate(
     run = RunDir.open(run_dir)
     cfg = validate(run.config_dict())
     _check_split(cfg, distractor_split)
+    policy = _policy(policy, explore, cfg.train.eval_policy)
     torch_device = resolve_device(device)
     loaded = load_run(run.path, checkpoint, torch_device)
     seed = cfg.seed if seed is None else seed
+    import torch
+
+    torch.manual_seed(seed)  # the latent samples of the filter (and sampled actions): same seed, same returns
     env = make_simulator(cfg, seed=seed + 1, split="eval" if distractor_split == "eval" else "train")
     returns, lengths, first = [], [], None
     try:
@@ -59,7 +81,7 @@ def evaluate(
                 from ..training.evaluate import rollout
 
                 ep = rollout(loaded.agent, env, seed=episode_seed(seed, f"evalcmd-{distractor_split}", i),
-                             explore=explore, record=video and i == 0, device=torch_device)
+                             explore=policy == "sample", record=video and i == 0, device=torch_device)
                 returns.append(ep.total_reward)
                 lengths.append(ep.length)
                 if i == 0:
@@ -76,7 +98,7 @@ def evaluate(
         "return_mean": float(np.mean(returns)),
         "return_std": float(np.std(returns)),
         "distractor_split": distractor_split,
-        "policy": "explore" if explore else "mode",
+        "policy": policy,
         "seed": seed,
     }
     out = run.inside(f"eval/{loaded.step}.json")
@@ -85,9 +107,9 @@ def evaluate(
         result["video"] = str(path.relative_to(run.path.resolve()))
     atomic_write_json(out, result)
     table = Table(title=f"evaluation of {run.path} at step {loaded.step}")
-    for col in ("episodes", "return (mean ± std)", "min", "max", "split"):
+    for col in ("episodes", "return (mean ± std)", "min", "max", "split", "actions"):
         table.add_column(col)
     table.add_row(str(episodes), f"{result['return_mean']:.1f} ± {result['return_std']:.1f}",
-                  f"{min(returns):.1f}", f"{max(returns):.1f}", distractor_split)
+                  f"{min(returns):.1f}", f"{max(returns):.1f}", distractor_split, policy)
     console.print(table)
     console.print(f"wrote {out}" + (f" and {result['video']}" if "video" in result else ""), highlight=False)

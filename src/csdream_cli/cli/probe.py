@@ -8,7 +8,7 @@ import typer
 from rich.progress import Progress
 from rich.table import Table
 
-from ..errors import CsdreamError
+from ..errors import ConfigError, CsdreamError, did_you_mean
 from ..rundir import RunDir, atomic_write_json
 from .common import console, handle_errors
 
@@ -20,13 +20,21 @@ def probe(
     k: int = typer.Option(5, "--k", min=1, help="neighbours of the KNN regressor"),
     checkpoint: str = typer.Option("latest", "--checkpoint", help="'latest' or the env step of a checkpoint"),
     all_checkpoints: bool = typer.Option(False, "--all-checkpoints", help="R² of every checkpoint on the same data (Figure 16)"),
-    data: Path = typer.Option(None, "--data", help="reuse episodes: a probe .npz file or another run's directory (its probe/episodes.npz)"),
+    data: Path = typer.Option(None, "--data", help="probe on fixed data: another run's directory (its training episodes, see --episodes-from) or a probe .npz file"),
+    episodes_from: str = typer.Option(
+        "auto", "--episodes-from",
+        help="replay: the last --last training episodes of the --data run (or of RUN_DIR), as the paper (E.6) | "
+        "rollout: collect --episodes new episodes with the checkpoint's policy (or reuse the --data run's probe/episodes.npz) | "
+        "auto: replay with --data RUN or --all-checkpoints, else rollout"),
+    last: int = typer.Option(20, "--last", min=1, help="training episodes read in replay mode (the paper: the last 20)"),
     test_fraction: float = typer.Option(0.2, "--test-fraction", min=0.05, max=0.95, help="held-out share of episodes"),
     seed: int = typer.Option(0, "--seed", help="seed of the collected episodes and of the split"),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
 ) -> None:
     """Fit a KNN regressor from s-features and from c-features to the true state; report held-out R²."""
-    from ..analysis.probe import ProbeData, collect, encode, knn_r2
+    import numpy as np
+
+    from ..analysis.probe import ProbeData, collect, encode, knn_r2_by_dimension
     from ..media import write_png
     from ..simulators import make as make_simulator
     from ..training.build import load_run
@@ -36,11 +44,19 @@ def probe(
     run = RunDir.open(run_dir)
     loaded = load_run(run.path, checkpoint, torch_device)
     out_dir = run.inside("probe")
-    if data is not None:
+    mode = _data_mode(episodes_from, data, all_checkpoints)
+    if mode == "replay":
+        source_run = RunDir.open(data) if data is not None else run
+        dataset = ProbeData.from_replay(source_run.replay, last)
+        data_info = {"source": "replay", "run": str(source_run.path), "last": last}
+        console.print(f"probe data: the last {dataset.image.shape[0]} training episodes of {source_run.path}",
+                      highlight=False, soft_wrap=True)
+    elif data is not None:
         source = data / "probe" / "episodes.npz" if data.is_dir() else data
         if not source.is_file():
             raise CsdreamError(f"--data {data}: no probe dataset there (expected a .npz or a run with probe/episodes.npz)")
         dataset = ProbeData.load(source)
+        data_info = {"source": "file", "path": str(source)}
     else:
         env = make_simulator(loaded.cfg, seed=seed + 7, split="eval")
         try:
@@ -51,6 +67,8 @@ def probe(
         finally:
             env.close()
         dataset.save(out_dir / "episodes.npz")
+        data_info = {"source": "rollout", "policy": "mode", "checkpoint_step": loaded.step,
+                     "note": "episodes of the probed policy itself: the paper warns R² is artificially high on them"}
     steps = run.checkpoint_steps() if all_checkpoints else [loaded.step]
     results = []
     with Progress(console=console, transient=True) as bar:
@@ -58,13 +76,20 @@ def probe(
         for step in steps:
             agent = loaded.agent if step == loaded.step else load_run(run.path, step, torch_device).agent
             feats = encode(agent.world_model, dataset, torch_device)
-            row = {"step": step, "s_r2": knn_r2(feats["s"], dataset.true_state, k, test_fraction, seed)}
-            row["c_r2"] = knn_r2(feats["c"], dataset.true_state, k, test_fraction, seed) if "c" in feats else None
+            row = {"step": step}
+            for latent in ("s", "c"):
+                if latent not in feats:
+                    row[f"{latent}_r2"] = None
+                    continue
+                by_dim = knn_r2_by_dimension(feats[latent], dataset.true_state, k, test_fraction, seed)
+                row[f"{latent}_r2"] = float(np.mean(list(by_dim.values())))
+                row[f"{latent}_r2_by_state"] = {dataset.state_names[j]: v for j, v in by_dim.items()}
             results.append(row)
             bar.update(task, advance=1)
     summary = {"world_model": loaded.cfg.world_model.name, "k": k, "episodes": int(dataset.image.shape[0]),
                "steps_per_episode": int(dataset.image.shape[1]), "state_dims": len(dataset.state_names),
-               "test_fraction": test_fraction, "features": "policy features (h^s, s) and (h^c, c)", "results": results}
+               "test_fraction": test_fraction, "features": "policy features (h^s, s) and (h^c, c)", "data": data_info,
+               "results": results}
     name = "r2_curve" if all_checkpoints else f"r2_{loaded.step}"
     atomic_write_json(out_dir / f"{name}.json", summary)
     table = Table(title=f"KNN R² to the true state (k={k}, {summary['episodes']} episodes)")
@@ -76,6 +101,21 @@ def probe(
     if all_checkpoints:
         write_png(_curve_png(results), out_dir / "r2_curve.png")
     console.print(f"wrote {out_dir / (name + '.json')}", highlight=False)
+
+
+def _data_mode(episodes_from: str, data: Path | None, all_checkpoints: bool) -> str:
+    """``replay`` or ``rollout`` from ``--episodes-from`` (see its help), or a one-line error."""
+    modes = ("auto", "replay", "rollout")
+    if episodes_from not in modes:
+        raise ConfigError(f"--episodes-from '{episodes_from}' is not one of {', '.join(modes)}"
+                          f"{did_you_mean(episodes_from, modes)}")
+    if episodes_from == "replay" and data is not None and not data.is_dir():
+        raise ConfigError(f"--episodes-from replay reads a run's training episodes, and --data {data} is not a run directory")
+    if episodes_from != "auto":
+        return episodes_from
+    if data is not None:
+        return "replay" if RunDir.is_run(data) else "rollout"
+    return "replay" if all_checkpoints else "rollout"
 
 
 def _curve_png(results):

@@ -14,6 +14,7 @@ from ..config import ResolvedConfig, load_config, resolve_dict, validate
 from ..config.loader import apply_overrides
 from ..errors import CsdreamError, RunDirError
 from ..rundir import RunDir
+from ..training.progress import eval_text
 from .common import PRESET_HELP, console, handle_errors, set_option
 
 
@@ -132,7 +133,7 @@ def train(
         with run.lock():
             run.update_info(**precision)
             run.update_info(simulator_info=getattr(trainer.env, "run_info", {}), device=str(torch_device),
-                            status="running")
+                            eval_policy=cfg.train.eval_policy, status="running")
             try:
                 summary = {**trainer.train(cfg.train.steps, show_progress=progress), **precision}
             except CsdreamError as exc:
@@ -163,9 +164,11 @@ def _print_summary(summary: dict[str, Any]) -> None:
             value = f"{value:.2f}"
         table.add_row(key, str(value))
     metrics = summary.get("final_metrics", {})
-    for key in ("wm/loss", "wm/mi_upper_bound", "eval/return_mean"):
+    for key in ("wm/loss", "wm/mi_upper_bound"):
         if key in metrics:
             table.add_row(key, f"{metrics[key]:.4g}")
+    if "eval/return_mean" in metrics:
+        table.add_row(f"last evaluation ({summary.get('eval_policy', 'sample')} actions)", eval_text(metrics))
     console.print(table)
     if summary.get("stopped_by"):
         console.print(

@@ -8,7 +8,7 @@ plots use ("500K timesteps"). ``replay_capacity`` counts stored agent steps (tra
 from __future__ import annotations
 
 import re
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field, field_validator
 
@@ -29,6 +29,15 @@ class TrainConfig(PluginConfig):
     replay_memmap: bool = Field(False, description="keep replay frames in an on-disk memory map instead of RAM")
     eval_every: int = Field(10_000, ge=0, description="environment steps between evaluations (0: never)")
     eval_episodes: int = Field(10, ge=0, description="episodes per periodic evaluation")
+    eval_policy: Literal["sample", "mode"] = Field(
+        "sample",
+        description="actions in evaluation: sample from the policy (DreamerV3 v1) | mode (deterministic)",
+    )
+    random_baseline_episodes: int = Field(
+        10, ge=0,
+        description="episodes of a uniform random policy measured once per run on the eval simulator and "
+        "reported next to every evaluation (0: off)",
+    )
     checkpoint_every: int = Field(10_000, ge=1, description="environment steps between checkpoints")
     keep_checkpoints: int = Field(3, ge=1, description="newest checkpoints kept on disk")
     log_every: int = Field(1_000, ge=1, description="environment steps between metric log lines")

@@ -98,3 +98,22 @@ def rollout(
             if record:
                 episode.record(obs, prev, arrived_with, info)
             return episode
+
+
+def random_rollout(env: gym.Env, *, seed: int, rng: np.random.Generator) -> Episode:
+    """One episode of a uniform random policy (the baseline every evaluation is compared with)."""
+    env.reset(seed=seed)
+    episode = Episode()
+    while True:
+        action = random_action(env.action_space, rng)
+        _, reward, terminated, truncated, _ = env.step(to_env_action(action, env.action_space))
+        episode.total_reward += float(reward)
+        episode.length += 1
+        if terminated or truncated:
+            return episode
+
+
+def return_summary(returns: list[float]) -> dict[str, Any]:
+    """``{"returns", "return_mean", "return_std", "episodes"}`` of a list of episode returns."""
+    return {"episodes": len(returns), "returns": [float(r) for r in returns],
+            "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns))}

@@ -24,6 +24,7 @@ Failures:
 from __future__ import annotations
 
 import errno
+import json
 import math
 import random
 import signal
@@ -38,17 +39,21 @@ from rich.console import Console
 
 from ..config import ResolvedConfig
 from ..errors import CsdreamError
-from ..rundir import RunDir
+from ..rundir import RunDir, atomic_write_json
 from ..simulators import make as make_simulator
 from .allocator import keep_freed_memory
 from .build import build_agent
 from .checkpoint import check_compatible, latest_checkpoint_data, load_agent_state, restore_rng, rng_state
 from .checkpoint import save_checkpoint
 from .device import batch_to_device
-from .evaluate import action_dim, random_action, rollout, to_env_action
+from .evaluate import action_dim, random_action, random_rollout, return_summary, rollout, to_env_action
 from .logger import MetricsLogger, last_logged_step
 from .progress import progress_bar, stats_line
 from .replay import Replay
+
+
+#: where a run keeps its random-policy baseline (see :meth:`Trainer.random_baseline`)
+RANDOM_BASELINE_FILE = "eval/random_policy.json"
 
 
 class TrainingStopped(CsdreamError):
@@ -141,6 +146,7 @@ class Trainer:
         self.last_return: float | None = None
         self.last_metrics: dict[str, Any] = {}
         self._sums: dict[str, float] = {}  # update metrics summed since the last logged row
+        self._random_baseline: dict[str, Any] | None = None
         self._summed = 0
 
     def close(self) -> None:
@@ -154,7 +160,9 @@ class Trainer:
     def _open_replay(self) -> Replay:
         tc = self.train_cfg
         memmap = self.run.inside("replay_memmap/image.npy") if tc.replay_memmap else None
-        return Replay(tc.replay_capacity, self.obs_shape, action_dim(self.action_space), self.run.replay, memmap)
+        names = getattr(self.env, "true_state_names", None)
+        return Replay(tc.replay_capacity, self.obs_shape, action_dim(self.action_space), self.run.replay, memmap,
+                      true_state_names=names)
 
     def resume(self) -> None:
         """Continue from the newest checkpoint and the saved replay episodes (a new run: no-op).
@@ -287,16 +295,54 @@ class Trainer:
             self.last_metrics["train/skipped_updates"] = c.skipped_updates
 
     def evaluate(self, episodes: int) -> dict[str, float]:
+        """``episodes`` episodes on the eval simulator with ``train.eval_policy`` actions, and the
+        random policy's return on the same simulator (:meth:`random_baseline`) beside them."""
+        explore = self.train_cfg.eval_policy == "sample"
         env = make_simulator(self.cfg, seed=self.cfg.seed, split="eval")
         try:
             returns = [
                 rollout(self.agent, env, seed=episode_seed(self.cfg.seed, "eval", self.counters.env_steps + i),
-                        explore=False, device=self.device).total_reward
+                        explore=explore, device=self.device).total_reward
                 for i in range(episodes)
             ]
         finally:
             env.close()
-        return {"eval/return_mean": float(np.mean(returns)), "eval/return_std": float(np.std(returns))}
+        result = {"eval/return_mean": float(np.mean(returns)), "eval/return_std": float(np.std(returns))}
+        baseline = self.random_baseline()
+        if baseline is not None:
+            result["eval/random_return_mean"] = baseline["return_mean"]
+            result["eval/random_return_std"] = baseline["return_std"]
+        return result
+
+    def random_baseline(self) -> dict[str, Any] | None:
+        """A uniform random policy's return on the eval simulator, measured once per run
+        (``train.random_baseline_episodes`` episodes) and kept in ``eval/random_policy.json``, so
+        that every evaluation can be read against it; ``None`` when switched off."""
+        episodes = self.train_cfg.random_baseline_episodes
+        if episodes == 0:
+            return None
+        if self._random_baseline is not None:
+            return self._random_baseline
+        path = self.run.inside(RANDOM_BASELINE_FILE)
+        if path.is_file():
+            try:
+                saved = json.loads(path.read_text())
+            except (OSError, ValueError):
+                saved = None  # unreadable: measured again and rewritten
+            if isinstance(saved, dict) and saved.get("episodes") == episodes and "return_mean" in saved:
+                self._random_baseline = saved
+                return saved
+        env = make_simulator(self.cfg, seed=self.cfg.seed, split="eval")
+        rng = stream(self.cfg.seed, "random-baseline")
+        try:
+            returns = [random_rollout(env, seed=episode_seed(self.cfg.seed, "random", i), rng=rng).total_reward
+                       for i in range(episodes)]
+        finally:
+            env.close()
+        self._random_baseline = {**return_summary(returns), "policy": "uniform random", "split": "eval"}
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(path, self._random_baseline)
+        return self._random_baseline
 
     def train(self, total_env_steps: int | None = None, show_progress: bool = True) -> dict[str, Any]:
         """Run until ``total_env_steps`` (default ``train.steps``); returns a summary.
@@ -350,6 +396,7 @@ class Trainer:
             "stopped_by": stopped_by,
             "seconds": time.time() - start_time,
             "final_metrics": self.last_metrics,
+            "eval_policy": tc.eval_policy,
             "skipped_updates": c.skipped_updates,
         }
 
@@ -372,8 +419,8 @@ class Trainer:
         start_env, start_updates, update_time = c.env_steps, c.updates, 0.0
         progress = progress_bar(self.console, show_progress)
         state = self.agent.initial_policy_state(1)
-        obs, _ = self.env.reset(seed=episode_seed(self.cfg.seed, "train", c.episodes))
-        self.replay.add(obs, np.zeros(dim, np.float32), 0.0, True, False)
+        obs, info = self.env.reset(seed=episode_seed(self.cfg.seed, "train", c.episodes))
+        self.replay.add(obs, np.zeros(dim, np.float32), 0.0, True, False, info.get("true_state"))
         is_first, episode_return = True, 0.0
         with progress:
             task = progress.add_task("train", total=total, completed=min(c.env_steps, total), stats="")
@@ -388,19 +435,19 @@ class Trainer:
                     first_t = torch.tensor([is_first], device=self.device)
                     action_t, state = self.agent.act(obs_t, state, first_t, explore=True)
                     action = action_t[0].float().cpu().numpy()
-                obs, reward, terminated, truncated, _ = self.env.step(to_env_action(action, self.action_space))
+                obs, reward, terminated, truncated, info = self.env.step(to_env_action(action, self.action_space))
                 is_first = False
                 c.agent_steps += 1
                 c.env_steps += self.action_repeat
                 episode_return += float(reward)
-                self.replay.add(obs, action, float(reward), False, bool(terminated))
+                self.replay.add(obs, action, float(reward), False, bool(terminated), info.get("true_state"))
                 if terminated or truncated:
                     self.replay.finish_episode(c.env_steps)
                     c.episodes += 1
                     self.last_return = episode_return
                     self.last_metrics.update({"episode/return": episode_return, "episode/count": c.episodes})
-                    obs, _ = self.env.reset(seed=episode_seed(self.cfg.seed, "train", c.episodes))
-                    self.replay.add(obs, np.zeros(dim, np.float32), 0.0, True, False)
+                    obs, info = self.env.reset(seed=episode_seed(self.cfg.seed, "train", c.episodes))
+                    self.replay.add(obs, np.zeros(dim, np.float32), 0.0, True, False, info.get("true_state"))
                     state = self.agent.initial_policy_state(1)
                     is_first, episode_return = True, 0.0
                 # ---- learn

@@ -41,8 +41,18 @@ def stats_line(
         parts.append(f"{rates[1]:.2f} upd/s")
     if last_return is not None:
         parts.append(f"return {last_return:.1f}")
+    if "eval/return_mean" in metrics:
+        parts.append(eval_text(metrics))
     if "wm/loss" in metrics:
         parts.append(f"wm {metrics['wm/loss']:.3g}")
     if "wm/mi_upper_bound" in metrics:
         parts.append(f"MI {metrics['wm/mi_upper_bound']:.3g}")
     return "  ".join(parts)
+
+
+def eval_text(metrics: dict[str, Any]) -> str:
+    """``eval 512.0 ± 40.0 (random policy 48.0 ± 9.0)`` from a row with ``eval/return_mean``."""
+    text = f"eval {metrics['eval/return_mean']:.1f} ± {metrics.get('eval/return_std', 0.0):.1f}"
+    if "eval/random_return_mean" in metrics:
+        text += f" (random policy {metrics['eval/random_return_mean']:.1f} ± {metrics.get('eval/random_return_std', 0.0):.1f})"
+    return text

@@ -12,7 +12,11 @@ saved episodes are loaded back, newest last, up to the capacity.
 
 Storage convention (see :mod:`csdream_cli.world_models.base`): at index t, ``image`` is o_t,
 ``action`` the action that produced o_t (zeros where ``is_first``), ``reward`` the reward received
-on arriving at o_t, ``is_first`` and ``is_terminal`` flags.
+on arriving at o_t, ``is_first`` and ``is_terminal`` flags. When the simulator reports
+``info["true_state"]``, the true state at o_t is stored beside it and saved with each episode
+(``true_state``, and its element names ``true_state_names``), so that a later ``csdream probe
+--data RUN --last 20`` can probe on the run's own training episodes (Appendix E.6); it is never
+part of a sampled batch, and a simulator without one costs nothing.
 """
 
 from __future__ import annotations
@@ -31,6 +35,8 @@ from ..rundir import atomic_write_bytes
 
 _EPISODE = re.compile(r"^ep_(\d+)_(\d+)_(\d+)\.npz$")
 KEYS = ("image", "action", "reward", "is_first", "is_terminal")
+#: saved with an episode when the simulator reports a true state (not part of sampled batches)
+TRUE_STATE, TRUE_STATE_NAMES = "true_state", "true_state_names"
 
 
 def lazy_zeros(shape: tuple[int, ...], dtype: np.dtype | type) -> np.ndarray:
@@ -55,8 +61,12 @@ class Replay:
         action_dim: int,
         directory: Path | None = None,
         memmap_path: Path | None = None,
+        true_state_names: list[str] | None = None,
     ) -> None:
         self.capacity = int(capacity)
+        self.true_state_names = list(true_state_names) if true_state_names is not None else None
+        #: ``[capacity, D]`` float32, allocated when the first true state arrives
+        self.true_state: np.ndarray | None = None
         self.directory = Path(directory) if directory is not None else None
         if memmap_path is not None:
             memmap_path.parent.mkdir(parents=True, exist_ok=True)
@@ -81,8 +91,17 @@ class Replay:
 
     # ------------------------------------------------------------------ adding
 
-    def add(self, image: np.ndarray, action: np.ndarray, reward: float, is_first: bool, is_terminal: bool) -> None:
-        """Append one transition; ``is_first`` starts a new episode."""
+    def add(
+        self,
+        image: np.ndarray,
+        action: np.ndarray,
+        reward: float,
+        is_first: bool,
+        is_terminal: bool,
+        true_state: np.ndarray | None = None,
+    ) -> None:
+        """Append one transition; ``is_first`` starts a new episode; ``true_state`` is the
+        simulator's ``info["true_state"]`` at this observation, if it has one."""
         if is_first:
             self._open_start, self._open_len = self._write, 0
             self._episodes.append(0)
@@ -95,7 +114,17 @@ class Replay:
         self.reward[i] = reward
         self.is_first[i] = is_first
         self.is_terminal[i] = is_terminal
+        if true_state is not None:
+            self._true_states(len(true_state))[i] = true_state
         self._advance(1)
+
+    def _true_states(self, dim: int) -> np.ndarray:
+        """The true-state ring, allocated (lazily committed) at the first state of size ``dim``."""
+        if self.true_state is None:
+            self.true_state = lazy_zeros((self.capacity, dim), np.float32)
+        elif self.true_state.shape[1] != dim:
+            raise ValueError(f"true state of {dim} elements, but this replay stores {self.true_state.shape[1]}")
+        return self.true_state
 
     def add_episode(self, episode: dict[str, np.ndarray]) -> None:
         """Append a whole finished episode at once (used when loading saved episodes)."""
@@ -105,6 +134,9 @@ class Replay:
         idx = (self._write + np.arange(length)) % self.capacity
         for key in KEYS:
             getattr(self, key)[idx] = episode[key][-length:]
+        states = episode.get(TRUE_STATE)
+        if states is not None and len(states) == len(episode["reward"]) and states.ndim == 2:
+            self._true_states(states.shape[1])[idx] = states[-length:]
         self.is_first[idx[0]] = True
         self._advance(length)
 
@@ -130,6 +162,10 @@ class Replay:
         length = self._episodes[-1]
         idx = (self._write - length + np.arange(length)) % self.capacity
         episode = {key: getattr(self, key)[idx] for key in KEYS}
+        if self.true_state is not None:
+            episode[TRUE_STATE] = self.true_state[idx]
+            if self.true_state_names is not None:
+                episode[TRUE_STATE_NAMES] = np.asarray(self.true_state_names, dtype=str)
         self._open_start, self._open_len = None, 0
         path = None
         if self.directory is not None:
@@ -164,6 +200,18 @@ class Replay:
         """The env step at which a saved episode finished (from its file name)."""
         return int(_EPISODE.match(path.name).group(2))
 
+    @staticmethod
+    def read_episode(path: Path) -> dict[str, np.ndarray]:
+        """One saved episode: the :data:`KEYS` and, if it was saved with one, its true state.
+
+        Raises the error of a damaged file (``OSError``, ``ValueError``, ``KeyError``, ...)."""
+        with np.load(path, allow_pickle=False) as data:
+            episode = {key: data[key] for key in KEYS}
+            for key in (TRUE_STATE, TRUE_STATE_NAMES):
+                if key in data.files:
+                    episode[key] = data[key]
+        return episode
+
     def load(self, directory: Path | None = None) -> int:
         """Load the saved episodes (newest kept when over capacity); returns how many were read."""
         directory = Path(directory or self.directory)
@@ -171,8 +219,9 @@ class Replay:
         count = 0
         for path in files:
             try:
-                with np.load(path) as data:
-                    episode = {key: data[key] for key in KEYS}
+                episode = self.read_episode(path)
+                if self.true_state_names is None and TRUE_STATE_NAMES in episode:
+                    self.true_state_names = [str(n) for n in episode[TRUE_STATE_NAMES]]
             except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
                 raise RunDirError(
                     f"replay episode {path} is unreadable ({type(exc).__name__}: {exc}); "
