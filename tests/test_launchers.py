@@ -239,6 +239,18 @@ def check_finished_once(run_dir: Path, launches: int, header: str) -> str:
     return log
 
 
+@pytest.fixture
+def default_sigint():
+    """Ctrl-C raises KeyboardInterrupt here even in a suite started in the background of a
+    non-interactive shell (``bash scripts/test.sh &``), which inherits SIGINT ignored, so that
+    ``_thread.interrupt_main()`` would do nothing."""
+    import signal
+
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 @pytest.fixture(scope="module")
 def local_ray():
     ray = pytest.importorskip("ray")
@@ -318,7 +330,7 @@ STOPPABLE = ("import signal, sys, time\n"
 
 
 @pytest.mark.slow
-def test_ctrl_c_cancels_ray_tasks_and_their_runs_stop_gracefully(tmp_path, local_ray):
+def test_ctrl_c_cancels_ray_tasks_and_their_runs_stop_gracefully(tmp_path, local_ray, default_sigint):
     launcher = get_launcher("ray", 2, LauncherOptions(resources={"num_cpus": 1}))
     jobs = [Job(f"j{i}", [sys.executable, "-c", STOPPABLE], tmp_path / f"j{i}" / "train.log") for i in range(3)]
     seen: list[list[str]] = []
