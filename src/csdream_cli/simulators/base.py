@@ -77,6 +77,10 @@ class SimulatorSeeds:
         """A 32-bit integer seed for simulators that take one (dm_control's ``RandomState``)."""
         return int(self.physics.generate_state(1, dtype=np.uint32)[0])
 
+    def physics_rng(self) -> np.random.Generator:
+        """A fresh generator of the physics stream (for simulators written in NumPy)."""
+        return np.random.Generator(np.random.PCG64(self.physics))
+
     def background_rng(self) -> np.random.Generator:
         """A fresh generator of the background stream."""
         return np.random.Generator(np.random.PCG64(self.background))

@@ -96,7 +96,7 @@ class Reach2DSimulator(Simulator):
 
     def _reseed(self, seeds: SimulatorSeeds) -> None:
         self._seeds = seeds
-        self._physics_rng = np.random.Generator(np.random.PCG64(seeds.physics))
+        self._physics_rng = seeds.physics_rng()
         self._background_rng = seeds.background_rng()
         self._np_random = seeds.gym_rng()
         self._np_random_seed = seeds.seed
