@@ -291,6 +291,17 @@ def test_synthetic_motion_is_smooth_and_textured():
     assert clip[0].std() > 20  # texture, not a flat colour
 
 
+def test_synthetic_contrast_scales_each_pixel_about_mid_gray():
+    full = frames_of(build_synthetic(SyntheticConfig(), size=SIZE, split="train"), 0, 3).astype(float)
+    half = build_synthetic(SyntheticConfig(contrast=0.5), size=SIZE, split="train")
+    weak = frames_of(half, 0, 3).astype(float)
+    np.testing.assert_allclose(weak, 127.5 + 0.5 * (full - 127.5), atol=1.0)
+    assert weak.std() < 0.55 * full.std()
+    assert half.run_info["contrast"] == 0.5
+    flat = frames_of(build_synthetic(SyntheticConfig(contrast=0.0), size=SIZE, split="train"), 0, 1)
+    assert np.all(flat == 128)
+
+
 def test_synthetic_gray_frames_have_equal_channels():
     frame = frames_of(build_synthetic(SyntheticConfig(grayscale=True), size=SIZE, split="train"), 0, 1)[0]
     assert np.array_equal(frame[..., 0], frame[..., 2])

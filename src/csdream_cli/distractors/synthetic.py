@@ -37,6 +37,11 @@ class SyntheticConfig(BackgroundConfig):
         "continuous", description="continuous: DBC's buffer across episodes | random_per_episode"
     )
     total_frames: int | None = Field(1000, ge=1, description="continuous buffer length (null: every frame once)")
+    contrast: float = Field(
+        1.0, ge=0.0, le=1.0,
+        description="scale of every pixel's deviation from mid-gray (1: the full clip, 0: flat gray); "
+        "a weaker distractor for small demos",
+    )
 
 
 def _triangle(x: np.ndarray | float) -> np.ndarray | float:
@@ -168,7 +173,7 @@ class SyntheticClipStore(ClipStore):
         self._size = size
         self._indices = indices
         self._clips: dict[int, SyntheticClip] = {}
-        self._key = (params.dataset_seed, params.num_shapes, params.grayscale, tuple(size))
+        self._key = (params.dataset_seed, params.num_shapes, params.grayscale, params.contrast, tuple(size))
 
     def clip(self, index: int) -> SyntheticClip:
         """The procedural clip at ``index`` of this store."""
@@ -186,6 +191,8 @@ class SyntheticClipStore(ClipStore):
         if known is not None:
             return known
         image = self.clip(index).frame(t)
+        if self._params.contrast != 1.0:  # towards mid-gray: 127.5 + contrast * (pixel - 127.5)
+            image = (127.5 + self._params.contrast * (image.astype(np.float32) - 127.5) + 0.5).astype(np.uint8)
         if self._params.grayscale:
             gray = image.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
             image = (gray + 0.5).astype(np.uint8)[..., None]
@@ -204,6 +211,7 @@ def build(params: SyntheticConfig, *, size: tuple[int, int], split: str) -> Clip
         "synthetic": True,
         "dataset_seed": params.dataset_seed,
         "grayscale": params.grayscale,
+        "contrast": params.contrast,
         **chosen.run_info(),
     }
     total = params.total_frames if params.playback == "continuous" else None
