@@ -2,12 +2,15 @@
 
 Every mistake a user can make (a bad preset name, a wrong config type, a missing video folder)
 raises :class:`CsdreamError`. The CLI prints its message as a single line on stderr and exits
-non-zero without a traceback (unless ``--debug``).
+non-zero without a traceback (unless ``--debug``). An operating-system failure that is expected
+(a file where a folder should be, a read-only place, a full disk, bytes that are not UTF-8) is
+turned into such an error by :func:`from_os_error`, the one place that words them.
 """
 
 from __future__ import annotations
 
 import difflib
+import errno
 from collections.abc import Iterable
 
 
@@ -27,6 +30,59 @@ class PluginError(CsdreamError):
 
 class RunDirError(CsdreamError):
     """A run directory is missing, not a run, or incompatible with the request."""
+
+
+class WriteError(CsdreamError):
+    """A write failed or cannot happen (a read-only place, no permission, a full disk): exit 4.
+    What was written before is intact; the fix is a writable place or free space, then the same command."""
+
+    exit_code = 4
+
+
+#: (what is wrong with the path, how to fix it) for each expected errno
+_OS_PROBLEMS: dict[int, tuple[str, str]] = {
+    errno.EROFS: ("is on a read-only file system", "choose a folder on a writable file system (or remount it read-write)"),
+    errno.EACCES: ("cannot be accessed: permission denied", "fix its permissions or choose another place"),
+    errno.EPERM: ("cannot be accessed: operation not permitted", "fix its permissions or choose another place"),
+    errno.ENOSPC: ("could not be written: no space left on device", "free some space and re-run the same command"),
+    errno.EDQUOT: ("could not be written: disk quota exceeded", "free some space and re-run the same command"),
+    errno.EFBIG: ("could not be written: file too large", "free some space or choose another file system"),
+    errno.EIO: ("could not be written: input/output error", "check the disk, then re-run the same command"),
+    errno.EEXIST: ("exists and is not a folder", "give a folder path (it is created if missing) or move the file away"),
+    errno.ENOTDIR: ("cannot be used: a part of it is a file, not a folder", "give a path whose parents are folders"),
+    errno.EISDIR: ("is a folder, not a file", "give the path of a file"),
+    errno.ENOENT: ("does not exist", "check the path"),
+    errno.ELOOP: ("is a symbolic link, which csdream does not follow", "replace the link by the file or folder itself"),
+    errno.ENAMETOOLONG: ("is too long a path for this file system", "choose a shorter path"),
+}
+#: errno values that mean the input was wrong (exit 2); every other one is a place that cannot be
+#: written or a write that failed (exit 4)
+BAD_INPUT_ERRNOS = frozenset({errno.EEXIST, errno.ENOTDIR, errno.EISDIR, errno.ENOENT, errno.ELOOP, errno.ENAMETOOLONG})
+
+
+def from_os_error(exc: OSError | UnicodeDecodeError, path: object = None) -> CsdreamError:
+    """The one-line :class:`CsdreamError` for an operating-system failure: the path, what is wrong,
+    how to fix it. A place that cannot be written or a failed write is a :class:`WriteError`
+    (exit 4); a file where a folder is expected, a missing path or bytes that are not UTF-8 are bad
+    input (exit 2)."""
+    if isinstance(exc, UnicodeDecodeError):
+        where = f"'{path}'" if path is not None else "a file"
+        return CsdreamError(
+            f"{where} is not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start}): "
+            "it is damaged or not a text file; give a UTF-8 text file"
+        )
+    name = path if path is not None else exc.filename
+    shown = f"'{name}'" if name is not None else "a file"
+    problem, fix = _OS_PROBLEMS.get(exc.errno, (f"failed: {exc.strerror or exc}", "check the path and re-run"))
+    message = f"{shown} {problem}; {fix}"
+    return CsdreamError(message) if exc.errno in BAD_INPUT_ERRNOS else WriteError(message)
+
+
+def resume_fix(code: int | None) -> str:
+    """What to do after a write into a run failed with ``code``, before re-running the same command."""
+    if code in (errno.EROFS, errno.EACCES, errno.EPERM):
+        return "Make the run folder writable and re-run the same command to resume"
+    return "Free some space and re-run the same command to resume"
 
 
 def did_you_mean(name: str, candidates: Iterable[str]) -> str:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -24,19 +26,25 @@ def write_mp4(frames: Sequence[np.ndarray], path: Path, fps: int = 30, scale: in
     path.parent.mkdir(parents=True, exist_ok=True)
     first = _upscale(np.asarray(frames[0]), scale)
     h, w = first.shape[:2]
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
-    if not writer.isOpened():
-        raise CsdreamError(f"OpenCV cannot write MP4 video to {path}")
+    # a new temporary file (never a link planted in its place), renamed over ``path`` when complete
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    os.close(fd)
     try:
-        for frame in frames:
-            frame = _upscale(np.asarray(frame, np.uint8), scale)
-            if frame.ndim == 2 or frame.shape[-1] == 1:
-                frame = np.repeat(frame.reshape(h, w, 1), 3, axis=-1)
-            writer.write(cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR))
-    finally:
-        writer.release()
-    tmp.replace(path)
+        writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+        if not writer.isOpened():
+            raise CsdreamError(f"OpenCV cannot write MP4 video to {path}")
+        try:
+            for frame in frames:
+                frame = _upscale(np.asarray(frame, np.uint8), scale)
+                if frame.ndim == 2 or frame.shape[-1] == 1:
+                    frame = np.repeat(frame.reshape(h, w, 1), 3, axis=-1)
+                writer.write(cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR))
+        finally:
+            writer.release()
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return path
 
 
@@ -54,11 +62,14 @@ def image_grid(rows: Sequence[Sequence[np.ndarray]], pad: int = 2, scale: int = 
 
 
 def write_png(image: np.ndarray, path: Path) -> Path:
-    """Write an RGB uint8 image as PNG."""
+    """Write an RGB uint8 image as PNG (atomically, never through a link: :func:`~csdream_cli.rundir.atomic_write_bytes`)."""
     import cv2
 
+    from .rundir import atomic_write_bytes
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR)):
-        raise CsdreamError(f"OpenCV cannot write PNG image to {path}")
+    ok, encoded = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise CsdreamError(f"OpenCV cannot encode the PNG image for {path}")
+    atomic_write_bytes(path, encoded.tobytes())
     return path

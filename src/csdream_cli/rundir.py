@@ -16,8 +16,18 @@ Layout::
 Checkpoints, episodes and JSON files are written atomically: to a temporary file in the same
 folder, flushed and fsync'ed, then renamed over the target, so a reader sees either the old or the
 new file, whenever the process is killed. ``metrics.jsonl`` is appended line by line; a line torn
-by a kill is dropped when the run is reopened. Every path a command writes is resolved and checked
-to lie inside the run (:meth:`RunDir.inside`).
+by a kill is dropped when the run is reopened.
+
+This module is also the one safe-path layer every command writes and reads through:
+
+* every file and folder of a run (or of a sweep) is checked, before anything is written, to lie
+  inside it (:func:`inside`, :meth:`RunDir.check_layout`): a symlink leading outside is refused;
+* atomic writes never follow a link (a new temporary file is renamed over the name) and appends
+  are opened with ``O_NOFOLLOW`` (:func:`open_append`);
+* a folder that is to be written is checked first (:func:`check_writable`): a file in its place,
+  a read-only file system or a missing permission is one line before any work is done;
+* a user's text file is read by :func:`read_text`, which names the file when it cannot be read or
+  is not UTF-8.
 """
 
 from __future__ import annotations
@@ -37,9 +47,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from .errors import RunDirError
+from .errors import CsdreamError, RunDirError, from_os_error
 
 CONFIG = "config.yaml"
 RUN_INFO = "run.json"
@@ -47,7 +55,81 @@ METRICS = "metrics.jsonl"
 LOCK = ".lock"
 #: Folders a run (and the commands that analyse it) write into; all must stay inside the run.
 LAYOUT = ("checkpoints", "replay", "tb", "eval", "probe", "visualize", "replay_memmap")
+#: Files a run writes in place (the others are new names, renamed into place); all must stay inside the run.
+FILES = (CONFIG, RUN_INFO, METRICS, LOCK, "replay_memmap/image.npy")
 _CKPT = re.compile(r"^ckpt_(\d+)\.pt$")
+
+
+# --------------------------------------------------------------------------- safe paths
+
+
+def inside(root: Path, relative: str | Path, what: str = "run directory") -> Path:
+    """``relative`` resolved inside ``root``; refuses a path that leads outside it (a symlink)."""
+    base = Path(root).resolve()
+    target = (base / relative).resolve()
+    if target != base and base not in target.parents:
+        raise RunDirError(
+            f"path '{relative}' would write outside the {what} {base} (it leads to {target}): csdream does not "
+            "follow links that lead outside; replace the link by the file or folder itself"
+        )
+    return target
+
+
+def check_inside(root: Path, names: tuple[str, ...] | list[str], what: str = "run directory") -> None:
+    """Refuse, before anything is written, a ``root`` whose files or folders ``names`` lead outside it."""
+    for name in names:
+        inside(root, name, what)
+
+
+def check_writable(folder: Path) -> None:
+    """Refuse, before anything is written, a ``folder`` that cannot be made or written in: a file
+    in its place or in place of a parent (exit 2), a read-only file system or a missing permission
+    (exit 4). Writes nothing; the folder is made by the write that needs it."""
+    folder = Path(folder)
+    existing = folder
+    while not existing.exists() and not existing.is_symlink() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        code = errno.EEXIST if existing == folder else errno.ENOTDIR
+        raise from_os_error(OSError(code, os.strerror(code)), folder)
+    if not os.access(existing, os.W_OK | os.X_OK):
+        try:
+            read_only = bool(os.statvfs(existing).f_flag & os.ST_RDONLY)
+        except OSError:
+            read_only = False
+        code = errno.EROFS if read_only else errno.EACCES
+        error = from_os_error(OSError(code, os.strerror(code)), existing)
+        if existing != folder:
+            error = type(error)(f"cannot write '{folder}': {error}")
+        raise error
+
+
+def open_append(path: Path, mode: str = "a"):
+    """Open ``path`` for appending (``a``, ``a+`` or ``ab``), created if missing, never through a
+    symlink (``O_NOFOLLOW``): a link planted in its place is refused with one line."""
+    flags = os.O_CREAT | os.O_APPEND | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+    flags |= os.O_RDWR if "+" in mode else os.O_WRONLY
+    try:
+        fd = os.open(path, flags, 0o666)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise from_os_error(exc, path) from None
+        raise
+    return os.fdopen(fd, mode, buffering=0 if "b" in mode else 1)
+
+
+def read_text(path: Path) -> str:
+    """The one way a user's text file (a preset, a run's ``config.yaml``, a sweep's manifest) is
+    read: a file that cannot be read or is not UTF-8 is one line naming it (exit 2)."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise CsdreamError(str(from_os_error(exc, path))) from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise from_os_error(exc, path) from None
 
 
 # --------------------------------------------------------------------------- atomic writes
@@ -207,22 +289,31 @@ class RunDir:
 
     def inside(self, relative: str | Path) -> Path:
         """``relative`` resolved inside the run directory; refuses paths that escape it."""
-        root = self.path.resolve()
-        target = (root / relative).resolve()
-        if target != root and root not in target.parents:
-            raise RunDirError(f"path '{relative}' would write outside the run directory {root}")
+        return inside(self.path, relative)
+
+    def output(self, relative: str | Path) -> Path:
+        """A folder of the run a command is about to write (``eval``, ``probe``...): resolved inside
+        the run and checked to be writable (:func:`check_writable`) before any work is done."""
+        target = self.inside(relative)
+        check_writable(target)
         return target
 
     # -------------------------------------------------------------- create / open
 
     @staticmethod
     def check_new(path: Path) -> None:
-        """Refuse, before anything is built or written, a ``path`` that cannot become a new run."""
+        """Refuse, before anything is built or written, a ``path`` that cannot become a new run: a
+        run already there, a file, a folder whose run files or folders lead outside it (a symlinked
+        ``checkpoints/``), or a place that cannot be written."""
         path = Path(path)
         if (path / CONFIG).exists():
             raise RunDirError(f"{path} already holds a run; re-run the same command to resume it")
         if path.exists() and not path.is_dir():
-            raise RunDirError(f"run directory {path} exists and is not a folder")
+            raise RunDirError(f"run directory '{path}' exists and is not a folder; give a folder path "
+                              "(it is created if missing) or move the file away")
+        if path.is_dir():
+            RunDir(path).check_layout()
+        check_writable(path)
 
     @classmethod
     def create(cls, path: Path, config_yaml: str, info: dict[str, Any]) -> RunDir:
@@ -247,16 +338,26 @@ class RunDir:
             raise RunDirError(f"'{path}' is not a folder, so not a run directory")
         if not (path / CONFIG).is_file():
             raise RunDirError(f"'{path}' is not a csdream run: it has no {CONFIG} (train one with 'csdream train')")
-        return cls(path)
+        run = cls(path)
+        run.check_layout()
+        return run
 
     @staticmethod
     def is_run(path: Path) -> bool:
         return (Path(path) / CONFIG).is_file()
 
     def check_layout(self) -> None:
-        """Refuse a run whose own folders (e.g. a symlinked ``checkpoints/``) lead outside it."""
+        """Refuse a run whose own files or folders (a symlinked ``checkpoints/`` or ``metrics.jsonl``)
+        lead outside it; every command does it before it writes (:meth:`open`, :meth:`check_new`)."""
+        check_inside(self.path, (*FILES, *LAYOUT))
+
+    def check_writable(self) -> None:
+        """Refuse, before anything is written, a run whose folder (or one of its folders) cannot be
+        written: a read-only file system, no permission."""
+        check_writable(self.path)
         for name in LAYOUT:
-            self.inside(name)
+            if (self.path / name).is_dir():
+                check_writable(self.path / name)
 
     def clean_temporaries(self) -> None:
         """Remove the leftovers of atomic writes that a crash interrupted, in every run folder."""
@@ -275,7 +376,7 @@ class RunDir:
         except ImportError:  # not POSIX: no locking
             yield
             return
-        handle = (self.path / LOCK).open("a")
+        handle = open_append(self.inside(LOCK))
         try:
             try:
                 fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -288,24 +389,23 @@ class RunDir:
             handle.close()
 
     def config_dict(self) -> dict[str, Any]:
-        try:
-            data = yaml.safe_load(self.config_path.read_text())
-        except yaml.YAMLError as exc:
-            raise RunDirError(f"{self.config_path} is not valid YAML: {exc}") from None
-        if not isinstance(data, dict):
-            raise RunDirError(f"{self.config_path} does not hold a config mapping")
-        return data
+        from .config.loader import read_yaml  # (config imports the plugin registry)
+
+        return read_yaml(self.config_path)
 
     def info(self) -> dict[str, Any]:
+        """``run.json`` (``{}`` if missing or damaged: it is rewritten whole by :meth:`update_info`)."""
         try:
-            return json.loads(self.info_path.read_text())
-        except (OSError, json.JSONDecodeError):
+            info = json.loads(self.info_path.read_bytes().decode("utf-8"))
+        except (OSError, ValueError):
             return {}
+        return info if isinstance(info, dict) else {}
 
-    def update_info(self, **fields: Any) -> None:
-        info = self.info()
+    def update_info(self, clear: tuple[str, ...] = (), **fields: Any) -> None:
+        """Set ``fields`` in ``run.json`` and drop the keys in ``clear`` (an old ``error``)."""
+        info = {k: v for k, v in self.info().items() if k not in clear}
         info.update(fields)
-        atomic_write_json(self.info_path, info)
+        atomic_write_json(self.inside(RUN_INFO), info)
 
     # -------------------------------------------------------------- checkpoints
 

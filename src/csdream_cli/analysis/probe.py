@@ -131,6 +131,19 @@ def encode(world_model: Any, data: ProbeData, device: torch.device, chunk: int =
     return {k: np.concatenate(v) for k, v in out.items() if v}
 
 
+def held_out_episodes(episodes: int, test_fraction: float) -> int:
+    """Episodes held out for testing out of ``episodes`` (>= 2): at least one, and one is kept to fit."""
+    return min(max(1, round(episodes * test_fraction)), episodes - 1)
+
+
+def fitted_points(episodes: int, steps: int, test_fraction: float) -> int:
+    """How many points the KNN regressor of :func:`knn_r2_by_dimension` is fitted on, for
+    ``episodes`` episodes of ``steps`` steps: the upper limit of its ``k``."""
+    if episodes >= 2:
+        return (episodes - held_out_episodes(episodes, test_fraction)) * steps
+    return int(steps * (1 - test_fraction))
+
+
 def knn_r2(features: np.ndarray, targets: np.ndarray, k: int = 5, test_fraction: float = 0.2, seed: int = 0) -> float:
     """R² of a KNN regressor from ``features [N, T, F]`` to ``targets [N, T, D]`` on held-out episodes.
 
@@ -152,13 +165,13 @@ def knn_r2_by_dimension(
     n = features.shape[0]
     if n >= 2:
         order = np.random.default_rng(seed).permutation(n)
-        n_test = min(max(1, round(n * test_fraction)), n - 1)
+        n_test = held_out_episodes(n, test_fraction)
         test, train = order[:n_test], order[n_test:]
         x_train, x_test = features[train].reshape(-1, features.shape[-1]), features[test].reshape(-1, features.shape[-1])
         y_train, y_test = targets[train].reshape(-1, targets.shape[-1]), targets[test].reshape(-1, targets.shape[-1])
     else:  # one episode: hold out its last part
         x, y = features.reshape(-1, features.shape[-1]), targets.reshape(-1, targets.shape[-1])
-        cut = int(len(x) * (1 - test_fraction))
+        cut = fitted_points(1, len(x), test_fraction)
         x_train, x_test, y_train, y_test = x[:cut], x[cut:], y[:cut], y[cut:]
     std = y_train.std(0)
     keep = std > 1e-8

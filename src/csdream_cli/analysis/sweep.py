@@ -29,7 +29,7 @@ from .. import registry
 from ..config.variants import HAS_LAMBDA, apply_variant
 from ..config import load_config, resolve_dict
 from ..config.base import PluginConfig
-from ..config.loader import parse_override
+from ..config.loader import parse_override, read_yaml
 from ..config.schema import TrainConfig
 from ..errors import ConfigError, CsdreamError, RunDirError, unknown_name
 from ..rundir import RunDir, atomic_write_text
@@ -395,11 +395,8 @@ def read_manifest(sweep_dir: Path) -> dict[str, Any] | None:
     path = Path(sweep_dir) / MANIFEST
     if not path.is_file():
         return None
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path} is not valid YAML: {exc}") from None
-    if not isinstance(data, dict) or not isinstance(data.get("runs"), list):
+    data = read_yaml(path)  # (not UTF-8, not valid YAML: one line naming the file)
+    if not isinstance(data.get("runs"), list):
         raise ConfigError(f"{path} is not a csdream sweep manifest (no 'runs' list)")
     return data
 

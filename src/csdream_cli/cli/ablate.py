@@ -30,10 +30,11 @@ from ..launchers import (
     parse_resources, run_with_retries,
 )
 from ..analysis.sweep import (
-    DEFAULT_TRAIN_COMMAND, VARIANTS, RunSpec, RunState, SweepPlan, check_existing_runs, plan_sweep, run_state,
-    validate_plan, write_sweep_files,
+    CONFIGS, DEFAULT_TRAIN_COMMAND, MANIFEST, TRAIN_LOG, VARIANTS, RunSpec, RunState, SweepPlan, check_existing_runs,
+    plan_sweep, run_state, validate_plan, write_sweep_files,
 )
 from ..errors import ConfigError, unknown_name
+from ..rundir import check_inside, check_writable, inside
 from .common import PRESET_HELP, console, handle_errors, set_option
 
 #: The ``csdream train`` command prefix each run uses (tests point it at a stand-in).
@@ -267,6 +268,7 @@ def improvement_table(summary: dict[str, Any]) -> Table | None:
 
 def print_report(sweep_dir: Path) -> dict[str, Any]:
     """Aggregate ``sweep_dir`` into its ``report/`` folder and print the tables and the files."""
+    check_writable(inside(sweep_dir, aggregate.REPORT, SWEEP_FOLDER))  # before the statistics are computed
     summary = aggregate.report(sweep_dir)
     console.print(summary_table(summary))
     for table in (aggregates_table(summary), improvement_table(summary)):
@@ -350,6 +352,9 @@ def ablate(
         lambdas=None if lambdas is None else parse_lambdas(lambdas), seeds=parse_seeds(seeds), steps=steps,
         overrides=list(overrides), train_command=TRAIN_COMMAND,
     )
+    for option, value in (("--resources", resources), ("--address", address)):
+        if value is not None and not value.strip():
+            raise ConfigError(f"{option} '{value}' is empty: give a value or leave the option out")
     options = LauncherOptions(
         address=address, resources=parse_resources(resources), slurm_partition=slurm_partition,
         slurm_time_min=slurm_time, slurm_options=parse_pairs(slurm_option, "--slurm-option"),
@@ -361,6 +366,7 @@ def ablate(
         console.print(grid_table(plan, {run.name: run_state(run.dir, plan.steps) for run in plan.runs}))
         console.print("dry run: nothing was written or launched", highlight=False)
         return
+    check_sweep_folder(plan)
     on_this_machine = launcher == "local" or (launcher == "slurm" and slurm_cluster == "local")
     parallel = jobs if jobs is not None else (1 if on_this_machine else len(plan.runs))
     pool = get_launcher(launcher, parallel, options)
@@ -376,6 +382,20 @@ def ablate(
         console.print(f"[red]failed[/] {name} ({why}); log: {log}  {_log_tail(log)}", highlight=False, soft_wrap=True)
     if failures:
         raise typer.Exit(1)
+
+
+SWEEP_FOLDER = "sweep folder"
+
+
+def check_sweep_folder(plan: SweepPlan) -> None:
+    """Refuse, before anything is written, a sweep folder that cannot be written (a file in its
+    place, a read-only place) or whose files and folders lead outside it (a symlinked ``configs/``,
+    run folder or ``train.log``)."""
+    check_writable(plan.sweep_dir)
+    names = [CONFIGS, MANIFEST, LOCK, aggregate.REPORT, ".submitit", ".ray"]
+    for run in plan.runs:
+        names += [f"{CONFIGS}/{run.name}.yaml", run.name, f"{run.name}/{TRAIN_LOG}"]
+    check_inside(plan.sweep_dir, names, SWEEP_FOLDER)
 
 
 def launch_record(launcher: str, jobs: int, max_retries: int, options: LauncherOptions) -> dict[str, Any]:

@@ -8,7 +8,7 @@ import sys
 import typer
 
 from .. import __version__
-from .common import err_console
+from .common import debug_enabled, err_console, failure_exit_code
 from .plugins import plugins_app
 from .presets import presets_app
 from .ablate import ablate
@@ -57,12 +57,19 @@ app.command("bench")(bench)
 
 
 def main() -> None:
-    """Console-script entry point."""
+    """Console-script entry point, and the outer side of the error boundary: what fails before a
+    command runs (a bad option or argument) is one ``error:`` line too (:func:`failure_exit_code`)."""
     try:
-        app()
-    except KeyboardInterrupt:
-        err_console.print("interrupted")
-        sys.exit(130)
+        result = app(standalone_mode=False)
+    except typer.Abort:
+        err_console.print("aborted")
+        sys.exit(1)
+    except (Exception, KeyboardInterrupt) as exc:
+        code = None if debug_enabled() and not isinstance(exc, typer.TyperException) else failure_exit_code(exc)
+        if code is None:
+            raise
+        sys.exit(code)
+    sys.exit(result if isinstance(result, int) else 0)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""What every command shares: error handling, consoles, and the ``--preset``/``--set`` options."""
+"""What every command shares: the error boundary, consoles, and the ``--preset``/``--set`` options."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from ..errors import CsdreamError
+from ..errors import CsdreamError, from_os_error
 
 console = Console()
 err_console = Console(stderr=True)
@@ -28,23 +28,67 @@ def debug_enabled() -> bool:
     return os.environ.get("CSDREAM_DEBUG", "") not in ("", "0")
 
 
-def fail(message: str, code: int = 2) -> None:
-    """Print one line on stderr and exit ``code`` (no traceback)."""
-    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
-    raise typer.Exit(code)
-
-
 def _one_line_warning(message: Warning | str, category: type[Warning], *_args: Any, **_kwargs: Any) -> None:
     """Show a warning as ``warning: <message>`` on stderr (no source line), as errors are shown."""
     text = " ".join(str(message).split())
     err_console.print(f"[yellow]warning:[/] {text}", highlight=False, soft_wrap=True)
 
 
-def handle_errors(func: F) -> F:
-    """Turn :class:`CsdreamError` (and Ctrl-C) into one line and a non-zero exit, unless --debug.
+def failure_exit_code(exc: BaseException) -> int | None:
+    """The CLI's one error boundary: print the one ``error:`` line of an expected failure and
+    return its exit code, or ``None`` for an unexpected one (a bug: its traceback is shown).
 
-    Warnings (e.g. a corrupt video that is skipped) are shown as one ``warning:`` line each.
+    Expected are: a :class:`CsdreamError` (its own exit code); an operating-system failure (a file
+    where a folder is expected, a read-only place, no permission, a full disk) and bytes that are not
+    UTF-8, worded with the path and a fix by :func:`~csdream_cli.errors.from_os_error` (exit 2 for
+    bad input, 4 for a place that cannot be written); a bad option (a value out of range, an
+    unknown option; exit 2); and Ctrl-C (exit 130).
     """
+    if isinstance(exc, CsdreamError):
+        error: CsdreamError = exc
+    elif isinstance(exc, (OSError, UnicodeDecodeError)) and not isinstance(exc, BrokenPipeError):
+        error = from_os_error(exc)
+    elif isinstance(exc, typer.TyperException):  # Typer's usage errors (its ClickException)
+        return usage_error(exc)
+    elif isinstance(exc, KeyboardInterrupt):
+        err_console.print("interrupted")
+        return 130
+    else:
+        return None
+    fail_line(str(error))
+    return getattr(error, "exit_code", 2)
+
+
+def usage_error(exc: typer.TyperException) -> int:
+    """A bad option or argument (out of range, not a number, unknown, missing) as one ``error:``
+    line naming the option and the value given, with a pointer to the command's ``--help``."""
+    message = exc.format_message()
+    code = int(getattr(exc, "exit_code", 2) or 2)
+    if not message.strip():  # no_args_is_help: the help was already printed
+        return code
+    param = getattr(exc, "param", None)
+    cause = exc.__cause__
+    opts = getattr(param, "opts", None) or []
+    if opts and cause is not None and hasattr(cause, "errors"):  # a pydantic ValidationError
+        from ..config.errors import format_validation_error
+
+        message = format_validation_error(cause, None, opts[0], typed=True)
+    message = message[:1].lower() + message[1:]
+    ctx = getattr(exc, "ctx", None)
+    command = getattr(ctx, "command_path", None)
+    fail_line(f"{message.rstrip('.')}" + (f" (see '{command} --help')" if command else ""))
+    return code
+
+
+def fail_line(message: str) -> None:
+    """Print ``error: <message>`` on stderr, as one line."""
+    err_console.print(f"[bold red]error:[/] {escape(' '.join(message.split()))}", highlight=False, soft_wrap=True)
+
+
+def handle_errors(func: F) -> F:
+    """Run a command inside the error boundary (:func:`failure_exit_code`): an expected failure is
+    one line and a non-zero exit, unless --debug. Warnings (e.g. a corrupt video that is skipped)
+    are shown as one ``warning:`` line each."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -57,14 +101,15 @@ def handle_errors(func: F) -> F:
                 if not debug_enabled():
                     warnings.showwarning = _one_line_warning
                 return func(*args, **kwargs)
-        except CsdreamError as exc:
-            if debug_enabled():
+        except (typer.Exit, typer.Abort):
+            raise
+        except (Exception, KeyboardInterrupt) as exc:
+            code = None if debug_enabled() else failure_exit_code(exc)
+            if code is None:
                 raise
-            fail(str(exc), getattr(exc, "exit_code", 2))
-        except KeyboardInterrupt:
-            err_console.print("interrupted")
-            raise typer.Exit(130) from None
+            raise typer.Exit(code) from None
 
+    wrapper.error_boundary = True  # type: ignore[attr-defined]  (tests check every command has it)
     return wrapper  # type: ignore[return-value]
 
 

@@ -66,6 +66,7 @@ def evaluate(
     cfg = validate(run.config_dict())
     _check_split(cfg, distractor_split)
     policy = _policy(policy, explore, cfg.train.eval_policy)
+    run.output("eval")  # a file in its place, a read-only run: one line before any episode runs
     torch_device = resolve_device(device)
     loaded = load_run(run.path, checkpoint, torch_device)
     seed = cfg.seed if seed is None else seed

@@ -42,9 +42,9 @@ def probe(
 
     torch_device = resolve_device(device)
     run = RunDir.open(run_dir)
-    loaded = load_run(run.path, checkpoint, torch_device)
-    out_dir = run.inside("probe")
     mode = _data_mode(episodes_from, data, all_checkpoints)
+    out_dir = run.output("probe")  # a file in its place, a read-only run: one line before any work
+    loaded = load_run(run.path, checkpoint, torch_device)
     if mode == "replay":
         source_run = RunDir.open(data) if data is not None else run
         dataset = ProbeData.from_replay(source_run.replay, last)
@@ -58,6 +58,9 @@ def probe(
         dataset = ProbeData.load(source)
         data_info = {"source": "file", "path": str(source)}
     else:
+        longest = getattr(loaded.cfg.simulator.params, "episode_length", None)
+        if isinstance(longest, int):  # refuse an impossible --k before collecting anything
+            _check_k(k, episodes, longest + 1, test_fraction, "at most ")
         env = make_simulator(loaded.cfg, seed=seed + 7, split="eval")
         try:
             with Progress(console=console, transient=True) as bar:
@@ -66,9 +69,11 @@ def probe(
                                   progress=lambda i, ret: bar.update(task, completed=i, description=f"collecting (return {ret:.1f})"))
         finally:
             env.close()
-        dataset.save(out_dir / "episodes.npz")
         data_info = {"source": "rollout", "policy": "mode", "checkpoint_step": loaded.step,
                      "note": "episodes of the probed policy itself: the paper warns R² is artificially high on them"}
+    _check_k(k, *dataset.image.shape[:2], test_fraction)
+    if data_info["source"] == "rollout":
+        dataset.save(out_dir / "episodes.npz")
     steps = run.checkpoint_steps() if all_checkpoints else [loaded.step]
     results = []
     with Progress(console=console, transient=True) as bar:
@@ -101,6 +106,20 @@ def probe(
     if all_checkpoints:
         write_png(_curve_png(results), out_dir / "r2_curve.png")
     console.print(f"wrote {out_dir / (name + '.json')}", highlight=False)
+
+
+def _check_k(k: int, episodes: int, steps: int, test_fraction: float, bound: str = "") -> None:
+    """Refuse a ``--k`` above the number of points the regressor is fitted on (it would be capped)."""
+    from ..analysis.probe import fitted_points, held_out_episodes
+
+    points = fitted_points(episodes, steps, test_fraction)
+    if k > points:
+        fitted = (f"{episodes - held_out_episodes(episodes, test_fraction)} of {episodes} episodes" if episodes > 1
+                  else f"the first {1 - test_fraction:.0%} of 1 episode")
+        raise ConfigError(
+            f"--k {k} is more than the KNN regressor can use: it is fitted on {bound}{points} points ({fitted}, "
+            f"{bound}{steps} steps each); use --k {max(points, 1)} or less, or more --episodes"
+        )
 
 
 def _data_mode(episodes_from: str, data: Path | None, all_checkpoints: bool) -> str:

@@ -6,13 +6,13 @@ side by side) and ``OUT/run_info.json`` (what a run with this config would recor
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from ..rundir import atomic_write_json, check_writable
 from .common import PRESET_HELP, console, handle_errors, set_option
 
 STRIP_FRAMES = 16
@@ -41,6 +41,7 @@ def simulate(
     from ..simulators import make
 
     cfg = load_config(preset, list(overrides))
+    check_writable(out)  # a file in its place or a read-only place: one line before the simulator runs
     run_seed = cfg.seed if seed is None else seed
     env = make(cfg, seed=run_seed, split=split)
     frames: list[np.ndarray] = []
@@ -69,7 +70,7 @@ def simulate(
     strip = np.concatenate([frames[i] for i in strip_indices(len(frames))], axis=1)
     strip_path = write_png(strip, out / "strip.png")
     info_path = out / "run_info.json"
-    info_path.write_text(json.dumps(run_info, indent=2) + "\n")
+    atomic_write_json(info_path, run_info)
     shape = "x".join(str(s) for s in frames[0].shape)
     console.print(f"{steps} agent steps ({episodes} episode(s), frames {shape}) of {cfg.simulator.name} "
                   f"{run_info.get('task', '')} with distractor {cfg.distractor.name}", highlight=False)

@@ -58,6 +58,7 @@ def resolve_run(
         extra.append(f"device={device}")
     if run_dir is not None and RunDir.is_run(run_dir):
         run = RunDir.open(run_dir)
+        run.check_writable()  # a read-only run: one line before anything is built
         saved = validate(run.config_dict(), source=str(run.config_path))
         base = resolve_dict(preset) if preset is not None else run.config_dict()
         wanted = validate(apply_overrides(base, extra), source=preset or str(run.config_path))
@@ -101,16 +102,31 @@ def train(
 ) -> None:
     """Train a world model and agent; running the same command again resumes from the last checkpoint."""
     from ..training.device import resolve_device
-    from ..training.loop import Trainer, TrainingInterrupted
+    from ..training.loop import Trainer
 
     cfg, path, resuming = resolve_run(preset, overrides, run_dir, seed, steps, device)
     torch_device = resolve_device(cfg.device)
-    if not resuming:
+    if not resuming:  # (a run to resume was checked when resolve_run opened it)
         RunDir.check_new(path)
     # Build the simulator and the agent, and read the checkpoint to resume, before anything is
     # written: a missing video folder, an image size the encoder cannot take or a checkpoint of
     # another world model fails here, leaving no half-made run folder and an existing one as it was.
     trainer = Trainer(cfg, RunDir(path), torch_device, console)
+    # SIGINT/SIGTERM stop gracefully until the outcome is recorded: one that comes after the final
+    # checkpoint is written cannot turn a stopped run into an interrupted one
+    with trainer.handling_signals():
+        summary, run = _train(trainer, cfg, path, preset, resuming, torch_device, progress)
+        finished = summary["env_steps"] >= cfg.train.steps and not summary.get("stopped_by")
+        _mark(run, status="finished" if finished else "stopped", env_steps=summary["env_steps"],
+              updates=summary["updates"], episodes=summary["episodes"])
+        _print_summary(summary)
+
+
+def _train(trainer: Any, cfg: ResolvedConfig, path: Path, preset: str | None, resuming: bool, torch_device: Any,
+           progress: bool) -> tuple[dict[str, Any], RunDir]:
+    """Resume or create the run, train it under its lock; the summary and the run."""
+    from ..training.loop import TrainingInterrupted
+
     # agent.precision as resolved for this device (auto: bf16 where the hardware computes it natively)
     precision = {"precision": trainer.agent.cfg.precision, "precision_reason": trainer.agent.precision_reason}
     try:
@@ -133,7 +149,7 @@ def train(
         with run.lock():
             run.update_info(**precision)
             run.update_info(simulator_info=getattr(trainer.env, "run_info", {}), device=str(torch_device),
-                            eval_policy=cfg.train.eval_policy, status="running")
+                            eval_policy=cfg.train.eval_policy, status="running", clear=("error",))
             try:
                 summary = {**trainer.train(cfg.train.steps, show_progress=progress), **precision}
             except CsdreamError as exc:
@@ -141,10 +157,7 @@ def train(
                 raise
     finally:
         trainer.close()
-    finished = summary["env_steps"] >= cfg.train.steps and not summary.get("stopped_by")
-    _mark(run, status="finished" if finished else "stopped", env_steps=summary["env_steps"],
-          updates=summary["updates"], episodes=summary["episodes"])
-    _print_summary(summary)
+    return summary, run
 
 
 def _mark(run: RunDir, **fields: Any) -> None:

@@ -11,19 +11,32 @@ from ..rundir import RunDir, atomic_write_json
 from .common import console, handle_errors
 
 
+def check_timesteps(text: str | None) -> list[int] | None:
+    """``"0,10,20"`` -> [0, 10, 20] (``None``: the default); an empty list or entry, or one that is
+    not a non-negative integer, is refused before anything runs."""
+    if text is None:
+        return None
+    parts = [part.strip() for part in text.split(",")]
+    if not any(parts):
+        raise ConfigError(f"--timesteps '{text}' is empty: give comma-separated steps, e.g. 0,10,20 "
+                          "(or leave the option out for 10 evenly spaced steps)")
+    for index, part in enumerate(parts, 1):
+        if not part.isdigit():
+            what = "is empty" if not part else f"'{part}' is not a non-negative integer"
+            raise ConfigError(f"--timesteps '{text}': entry {index} {what} (e.g. --timesteps 0,10,20)")
+    return [int(part) for part in parts]
+
+
 def parse_timesteps(text: str | None, length: int, count: int = 10) -> list[int]:
     """``"0,10,20"`` -> [0, 10, 20]; default: ``count`` evenly spaced steps of the trajectory."""
-    if not text:
+    steps = check_timesteps(text)
+    if steps is None:
         import numpy as np
 
         return sorted(set(np.linspace(0, length - 1, min(count, length)).round().astype(int).tolist()))
-    try:
-        steps = [int(part) for part in text.split(",") if part.strip()]
-    except ValueError:
-        raise ConfigError(f"--timesteps '{text}' is not a comma-separated list of integers") from None
     bad = [t for t in steps if not 0 <= t < length]
-    if bad or not steps:
-        raise ConfigError(f"--timesteps {bad or text}: the trajectory has steps 0..{length - 1}")
+    if bad:
+        raise ConfigError(f"--timesteps {','.join(map(str, bad))}: the trajectory has steps 0..{length - 1}")
     return steps
 
 
@@ -46,9 +59,15 @@ def visualize(
     from ..training.evaluate import rollout
     from ..training.loop import episode_seed
 
+    check_timesteps(timesteps)
     torch_device = resolve_device(device)
     run = RunDir.open(run_dir)
+    run.output("visualize")  # a file in its place, a read-only run: one line before any rollout
     loaded = load_run(run.path, checkpoint, torch_device)
+    bad = [t for t in check_timesteps(timesteps) or [] if t >= length]
+    if bad:
+        raise ConfigError(f"--timesteps {','.join(map(str, bad))}: beyond --length {length} "
+                          f"(the trajectory has steps 0..{length - 1} at most)")
     env = make_simulator(loaded.cfg, seed=seed + 11, split="eval")
     try:
         episode = rollout(loaded.agent, env, seed=episode_seed(seed, "visualize", 0), record=True, device=torch_device)

@@ -65,8 +65,14 @@ def _show(value: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def format_validation_error(exc: ValidationError, model: type[BaseModel], prefix: str = "") -> str:
-    """One line for the first error of ``exc`` raised while validating ``model`` at ``prefix``."""
+def format_validation_error(exc: ValidationError, model: type[BaseModel] | None, prefix: str = "",
+                            typed: bool = False) -> str:
+    """One line for the first error of ``exc`` raised while validating ``model`` at ``prefix``.
+
+    ``typed``: the value is shown as it was typed on the command line (``--k 0``), not as a YAML
+    value (``'0'``); the CLI's option errors use it."""
+    show = (lambda v: str(v) if isinstance(v, str) else _show(v)) if typed else _show
+    sep = " " if typed else ": "  # "--k 0 is out of range", "train.k: 0 is out of range"
     err = exc.errors()[0]
     loc = tuple(err.get("loc", ()))
     key = ".".join([prefix, *map(str, loc)] if prefix else map(str, loc)) or prefix or "config"
@@ -84,12 +90,13 @@ def format_validation_error(exc: ValidationError, model: type[BaseModel], prefix
     if kind == "literal_error":
         choices = _literal_choices(owner, field)
         listed = ", ".join(f"'{c}'" for c in choices) or err.get("ctx", {}).get("expected", "")
-        return f"{key}: {_show(value)} is not one of {listed}{did_you_mean(str(value), choices)}"
+        return f"{key}{sep}{show(value)} is not one of {listed}{did_you_mean(str(value), choices)}"
     if kind in _BOUNDS:
         bound = next(iter(err.get("ctx", {}).values()), "?")
-        return f"{key}: {_show(value)} is out of range: must be {_BOUNDS[kind]} {bound}"
+        return f"{key}{sep}{show(value)} is out of range: must be {_BOUNDS[kind]} {bound}"
     if kind in _TYPE_WORDS:
-        return f"{key}: expected {_TYPE_WORDS[kind]}, got {_show(value)} ({type(value).__name__})"
+        got = f"'{value}'" if typed else f"{show(value)} ({type(value).__name__})"
+        return f"{key}: expected {_TYPE_WORDS[kind]}, got {got}"
     message = err.get("msg", "invalid value")
     message = message.removeprefix("Value error, ")
-    return f"{key}: {message} (got {_show(value)})"
+    return f"{key}: {message} (got {show(value)})"

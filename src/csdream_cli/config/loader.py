@@ -11,6 +11,7 @@ names. Any mistake is one :class:`~csdream_cli.errors.ConfigError` line.
 from __future__ import annotations
 
 import copy
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,7 @@ from pydantic import BaseModel, ValidationError
 
 from .. import registry
 from ..errors import ConfigError, CsdreamError
+from ..rundir import read_text
 from .base import PluginConfig
 from .errors import format_validation_error
 from .presets import find_preset
@@ -61,11 +63,13 @@ class ResolvedConfig:
 
 
 def read_yaml(path: Path) -> dict[str, Any]:
-    """Read one YAML mapping; syntax errors name the file, line and column."""
+    """Read one YAML mapping (a preset, a run's ``config.yaml``, a sweep's manifest): a file that
+    cannot be read, is not UTF-8 (:func:`~csdream_cli.rundir.read_text`) or is not valid YAML is one
+    line naming the file (syntax errors its line and column)."""
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"cannot read config file {path}: {exc.strerror}") from exc
+        text = read_text(path)
+    except CsdreamError as exc:
+        raise ConfigError(str(exc)) from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -121,10 +125,31 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return key.split("."), parsed
 
 
+#: The plugin sections of a config: where each is, its plugin kind, and the sections nested in it.
+PLUGIN_SECTIONS: tuple[tuple[tuple[str, ...], str, tuple[str, ...]], ...] = (
+    (("simulator",), "simulator", ("distractor",)),
+    (("simulator", "distractor"), "distractor", ()),
+    (("world_model",), "world_model", ()),
+)
+
+
+def _section(data: dict[str, Any], path: tuple[str, ...]) -> dict[str, Any] | None:
+    node: Any = data
+    for key in path:
+        node = node.get(key) if isinstance(node, dict) else None
+    return node if isinstance(node, dict) else None
+
+
 def apply_overrides(data: dict[str, Any], overrides: list[str] | tuple[str, ...]) -> dict[str, Any]:
+    """``data`` with the ``--set`` overrides applied. An override that switches a plugin by name
+    (``simulator.distractor.name=none``) drops the settings of the previous plugin that the new one
+    does not have, and says which in a warning; settings given with ``--set`` are always kept (and
+    validated)."""
     out = copy.deepcopy(data)
+    given: list[tuple[str, ...]] = []
     for text in overrides:
         keys, value = parse_override(text)
+        given.append(tuple(keys))
         node = out
         for depth, key in enumerate(keys[:-1]):
             child = node.get(key)
@@ -135,7 +160,35 @@ def apply_overrides(data: dict[str, Any], overrides: list[str] | tuple[str, ...]
                 raise ConfigError(f"--set {'.'.join(keys)}: '{path}' is {child!r}, not a section")
             node = child
         node[keys[-1]] = value
+    _drop_settings_of_switched_plugins(data, out, given)
     return out
+
+
+def _drop_settings_of_switched_plugins(before: dict[str, Any], after: dict[str, Any],
+                                       given: list[tuple[str, ...]]) -> None:
+    """In ``after``, drop the settings of each plugin section whose name an override (a key path in
+    ``given``) changed from ``before``, that the new plugin does not have and no override gave."""
+    for path, kind, nested in PLUGIN_SECTIONS:
+        old, new = _section(before, path), _section(after, path)
+        if old is None or new is None or (*path, "name") not in given or old.get("name") == new.get("name"):
+            continue
+        try:
+            fields = set(registry.get(kind, str(new.get("name"))).config.model_fields)
+        except CsdreamError:
+            continue  # an unknown name: validation names it
+        if path in given:  # the whole section was given with --set: every key in it is the user's
+            continue
+        set_here = {keys[len(path)] for keys in given if len(keys) > len(path) and keys[: len(path)] == path}
+        dropped = [k for k in new if k not in ("name", *nested) and k not in fields and k not in set_here]
+        for key in dropped:
+            del new[key]
+        if dropped:
+            where = ".".join(path)
+            warnings.warn(
+                f"--set {where}.name={new.get('name')}: dropped {', '.join(f'{where}.{k}' for k in dropped)} "
+                f"(settings of {kind.replace('_', ' ')} '{old.get('name')}' that '{new.get('name')}' does not have)",
+                UserWarning, stacklevel=4,
+            )
 
 
 # --------------------------------------------------------------------------- validation

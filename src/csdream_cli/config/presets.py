@@ -39,6 +39,9 @@ def find_preset(name_or_path: str, relative_to: Path | None = None) -> Path:
     for path in candidates:
         if path.is_file():
             return path
+    for path in candidates:
+        if path.is_dir():
+            raise ConfigError(f"config file '{path}' is a folder, not a YAML file; give the path of a preset file")
     if looks_like_path:
         raise ConfigError(f"config file '{text}' does not exist")
     raise ConfigError(unknown_name("preset", text, preset_names()) + " (or give a path to a YAML file)")

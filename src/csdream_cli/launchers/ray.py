@@ -89,15 +89,58 @@ def task_options(resources: Mapping[str, float]) -> dict[str, Any]:
     return opts
 
 
-def start_local_ray(ray: ModuleType, num_cpus: int | None = None) -> None:
-    """Start a Ray instance on this machine for the sweep: loopback only, no dashboard."""
+#: The folder of a sweep where the Ray started for it keeps its session (logs, sockets).
+RAY_FOLDER = ".ray"
+#: Ray puts its sockets at ``<temp dir>/session_<date>_<time>_<usec>_<pid>/sockets/plasma_store``,
+#: and a Unix socket path has at most 107 bytes: the longest temp dir that leaves room for them.
+MAX_RAY_TEMP_DIR = 107 - len("/session_2000-01-01_00-00-00_000000_4194304/sockets/plasma_store")
+
+
+def ray_temp_dir(sweep_dir: Path | None) -> tuple[Path | None, Path | None]:
+    """Where the Ray started for a sweep keeps its session: ``(temp dir, folder to move it to at the end)``.
+
+    ``<sweep>/.ray`` where that path is short enough for Ray's sockets; else a short private folder
+    of the system's temp dir whose contents are moved into ``<sweep>/.ray`` when Ray stops. Without
+    a sweep folder, Ray's default."""
+    if sweep_dir is None:
+        return None, None
+    target = Path(sweep_dir).absolute() / RAY_FOLDER
+    if len(str(target).encode()) <= MAX_RAY_TEMP_DIR:
+        return target, None
+    import tempfile
+
+    return Path(tempfile.mkdtemp(prefix="csdream-ray-")), target
+
+
+def move_ray_session(temp_dir: Path, target: Path) -> None:
+    """Move a stopped Ray's session files from ``temp_dir`` into ``target`` (the sweep's ``.ray``)."""
+    import shutil
+
+    target.mkdir(parents=True, exist_ok=True)
+    for entry in sorted(Path(temp_dir).iterdir()):
+        if entry.is_symlink():  # session_latest: points into the temp dir
+            entry.unlink()
+            continue
+        destination = target / entry.name
+        if not destination.exists():
+            shutil.move(str(entry), str(destination))
+    shutil.rmtree(temp_dir, ignore_errors=True)
+
+
+def start_local_ray(ray: ModuleType, num_cpus: int | None = None, temp_dir: Path | None = None) -> None:
+    """Start a Ray instance on this machine for the sweep: loopback only, no dashboard, its session
+    (logs, sockets) in ``temp_dir`` (the sweep's, see :func:`ray_temp_dir`; default: Ray's own)."""
     for key, value in LOCAL_RAY_ENVIRONMENT.items():
         os.environ.setdefault(key, value)
     constants = sys.modules.get("ray._private.ray_constants")
     if constants is not None and os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] == "0":
         setattr(constants, "ENABLE_RAY_CLUSTER", False)  # read when ray was imported; the node address follows it
+    extra: dict[str, Any] = {}
+    if temp_dir is not None:
+        Path(temp_dir).mkdir(parents=True, exist_ok=True)
+        extra["_temp_dir"] = str(Path(temp_dir).absolute())
     ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, log_to_driver=False,
-             logging_level="error", _node_ip_address="127.0.0.1")
+             logging_level="error", _node_ip_address="127.0.0.1", **extra)
 
 
 class RayLauncher:
@@ -105,7 +148,8 @@ class RayLauncher:
 
     ``options.address``: a cluster address (``ray://head:10001``, ``head:6379``), ``auto`` (the
     cluster this machine belongs to, or ``RAY_ADDRESS``), or ``None`` to start a Ray on this
-    machine for the sweep (:func:`start_local_ray`). If Ray is already initialised in this
+    machine for the sweep (:func:`start_local_ray`), which keeps its logs in the sweep folder's
+    ``.ray`` (:func:`ray_temp_dir`). If Ray is already initialised in this
     process, that instance is used as it is. Ctrl-C cancels the tasks: each stops its run
     (SIGTERM, which checkpoints) before the tasks end.
     """
@@ -131,6 +175,8 @@ class RayLauncher:
         self._owns_connection = False
         self._remote: Any = None
         self._log_sizes: dict[str, int] = {}
+        self.state_dir = options.state_dir
+        self._move_session: tuple[Path, Path] | None = None  # (temp dir, sweep's .ray) once Ray stops
 
     def connect(self) -> None:
         """Connect to the cluster (or start the local Ray) unless this process already is."""
@@ -138,7 +184,9 @@ class RayLauncher:
         if not ray.is_initialized():
             try:
                 if self.address is None:
-                    start_local_ray(ray)
+                    temp_dir, move_to = ray_temp_dir(self.state_dir)
+                    self._move_session = (temp_dir, move_to) if move_to is not None else None
+                    start_local_ray(ray, temp_dir=temp_dir)
                 else:
                     ray.init(address=self.address, log_to_driver=False, logging_level="warning")
             except Exception as exc:  # unreachable cluster, bad address, missing auth token: one line
@@ -154,6 +202,9 @@ class RayLauncher:
             self.ray.shutdown()
         self._owns_connection = False
         self._remote = None
+        if self._move_session is not None:
+            move_ray_session(*self._move_session)
+            self._move_session = None
 
     def _submit(self, status: JobStatus) -> Any:
         task = self._remote.options(name=f"csdream {status.job.name}", max_retries=0, retry_exceptions=False,

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..errors import CsdreamError, RunDirError
+from ..errors import RunDirError, WriteError, resume_fix
 from ..rundir import RunDir, atomic_torch_save
 
 FORMAT = 1
@@ -24,10 +24,8 @@ FORMAT = 1
 REQUIRED = ("agent", "counters", "rng")
 
 
-class CheckpointWriteError(CsdreamError):
+class CheckpointWriteError(WriteError):
     """Writing a checkpoint failed (e.g. the disk is full); the previous one is untouched."""
-
-    exit_code = 4
 
 
 def rng_state(explore: np.random.Generator, sampler: np.random.Generator) -> dict[str, Any]:
@@ -67,8 +65,7 @@ def save_checkpoint(run: RunDir, step: int, payload: dict[str, Any], keep: int) 
     except OSError as exc:
         kept = f"the previous checkpoint {previous.name} is intact" if previous else "no earlier checkpoint exists"
         raise CheckpointWriteError(
-            f"could not write checkpoint {path}: {exc.strerror or exc}; {kept}. "
-            "Free some space and re-run the same command to resume"
+            f"could not write checkpoint {path}: {exc.strerror or exc}; {kept}. {resume_fix(exc.errno)}"
         ) from None
     run.prune_checkpoints(keep)
     return path

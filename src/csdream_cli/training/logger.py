@@ -12,18 +12,18 @@ import math
 from pathlib import Path
 from typing import Any
 
-from ..rundir import atomic_write_text
+from ..rundir import atomic_write_text, open_append
 
 
 def read_metrics(path: Path) -> list[dict[str, Any]]:
-    """Every complete line of a metrics file (a torn last line is ignored)."""
+    """Every complete line of a metrics file (a torn or undecodable line is ignored)."""
     rows = []
     if not Path(path).is_file():
         return rows
-    for line in Path(path).read_text().splitlines():
+    for line in Path(path).read_bytes().splitlines():
         try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
+            row = json.loads(line.decode("utf-8"))
+        except ValueError:  # a torn line, or bytes that are not UTF-8
             continue
         if isinstance(row, dict):
             rows.append(row)
@@ -40,7 +40,7 @@ def repair_metrics(path: Path) -> int:
     path = Path(path)
     if not path.is_file():
         return -1
-    text = path.read_text()
+    text = path.read_bytes().decode("utf-8", errors="replace")
     rows = read_metrics(path)
     good = "".join(json.dumps(r) + "\n" for r in rows)
     if good != text:
@@ -60,7 +60,7 @@ class MetricsLogger:
     def __init__(self, metrics_path: Path, tensorboard_dir: Path | None = None) -> None:
         self.path = Path(metrics_path)
         self.last_step = repair_metrics(self.path)
-        self._file = self.path.open("a", buffering=1)
+        self._file = open_append(self.path)  # never through a symlink planted in its place
         self._writer = None
         if tensorboard_dir is not None:
             from torch.utils.tensorboard import SummaryWriter

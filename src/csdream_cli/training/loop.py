@@ -23,12 +23,14 @@ Failures:
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import math
 import random
 import signal
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -38,8 +40,8 @@ import torch
 from rich.console import Console
 
 from ..config import ResolvedConfig
-from ..errors import CsdreamError
-from ..rundir import RunDir, atomic_write_json
+from ..errors import CsdreamError, WriteError, resume_fix
+from ..rundir import METRICS, RunDir, atomic_write_json
 from ..simulators import make as make_simulator
 from .allocator import keep_freed_memory
 from .build import build_agent
@@ -68,10 +70,8 @@ class TrainingInterrupted(CsdreamError):
     exit_code = 130
 
 
-class RunWriteError(CsdreamError):
+class RunWriteError(WriteError):
     """Saving an episode or a metrics line failed (e.g. the disk is full); checkpoints are intact."""
-
-    exit_code = 4
 
 
 @dataclass
@@ -143,6 +143,8 @@ class Trainer:
         self._resumed = False
         self._closed = False
         self._stop_signal: int | None = None
+        self._final_checkpoint = False  # the checkpoint at the end of train() is written
+        self._signal_depth, self._previous_handlers = 0, {}
         self.last_return: float | None = None
         self.last_metrics: dict[str, Any] = {}
         self._sums: dict[str, float] = {}  # update metrics summed since the last logged row
@@ -237,7 +239,27 @@ class Trainer:
 
     # ------------------------------------------------------------------ the loop
 
+    @contextlib.contextmanager
+    def handling_signals(self) -> Iterator[None]:
+        """SIGINT/SIGTERM stop the run gracefully while this lasts (nested uses share it). ``csdream
+        train`` holds it until it has recorded the outcome, so that a signal that comes after the
+        final checkpoint was written cannot turn a stopped run into an interrupted one."""
+        if self._signal_depth == 0:
+            self._previous_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        self._signal_depth += 1
+        try:
+            yield
+        finally:
+            self._signal_depth -= 1
+            if self._signal_depth == 0:
+                for s, handler in self._previous_handlers.items():
+                    signal.signal(s, handler)
+
     def _on_signal(self, signum: int, _frame: Any) -> None:
+        if self._final_checkpoint:  # nothing left to lose: the run ends as it would have
+            self.console.print(f"{signal.Signals(signum).name}: the final checkpoint is already written; finishing",
+                               highlight=False, soft_wrap=True)
+            return
         if self._stop_signal is not None:  # the second one: stop now
             latest = self.run.latest_checkpoint()
             raise TrainingInterrupted(
@@ -357,18 +379,19 @@ class Trainer:
         try:
             self.resume()
             self.run.clean_temporaries()
-            logger = MetricsLogger(self.run.metrics_path, self.run.tensorboard)
+            logger = MetricsLogger(self.run.inside(METRICS), self.run.inside("tb"))
         except BaseException:
             self.close()
             raise
         c = self.counters  # bound after resume(), which replaces the counters
-        previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         start_time, start = time.time(), (c.env_steps, c.updates)
         stopped_by = None
         try:
-            stopped_by = self._loop(total, logger, show_progress, start_time)
-            if (c.env_steps, c.updates) != start or not self.run.checkpoint_path(c.env_steps).exists():
-                self.checkpoint()  # (a run re-opened with nothing left to do keeps its checkpoint as it is)
+            with self.handling_signals():
+                stopped_by = self._loop(total, logger, show_progress, start_time)
+                if (c.env_steps, c.updates) != start or not self.run.checkpoint_path(c.env_steps).exists():
+                    self.checkpoint()  # (a run re-opened with nothing left to do keeps its checkpoint as it is)
+                self._final_checkpoint = True
         except TrainingStopped:
             logger.log(c.env_steps, {**self.last_metrics, "train/stopped": "non-finite updates"})
             raise
@@ -379,11 +402,9 @@ class Trainer:
             raise RunWriteError(
                 f"could not write {exc.filename or 'to the run directory'}: {exc.strerror or exc}; "
                 f"{f'the last checkpoint {latest.name} is intact' if latest else 'no checkpoint was written yet'}. "
-                "Free some space and re-run the same command to resume"
+                f"{resume_fix(exc.errno)}"
             ) from None
         finally:
-            for s, handler in previous.items():
-                signal.signal(s, handler)
             logger.close()
             self.close()
         return {
