@@ -108,6 +108,17 @@ def test_yaml_syntax_error_names_line_and_column(tmp_path):
         load_config(str(bad))
 
 
+def test_exponent_numbers_are_floats_in_overrides_and_files_as_in_yaml_1_2(tmp_path):
+    # PyYAML alone (YAML 1.1) reads 1e-3 as the string '1e-3', which validation then rejects
+    assert parse_override("agent.entropy=1e-3") == (["agent", "entropy"], 0.001)
+    assert parse_override("a=-2E+2") == (["a"], -200.0) and parse_override("a=1e") == (["a"], "1e")
+    cfg = load_config("quickstart", ["agent.entropy=1e-3"])
+    assert cfg.agent.entropy == 0.001
+    mine = tmp_path / "mine.yaml"
+    mine.write_text("extends: quickstart\nworld_model:\n  lr: 3e-4\n")
+    assert load_config(str(mine)).world_model.params.lr == 3e-4
+
+
 def test_a_user_file_can_extend_a_shipped_preset(tmp_path):
     mine = tmp_path / "mine.yaml"
     mine.write_text("extends: walker_run_clean\nworld_model:\n  lambda_mi: 3.0\n")

@@ -11,6 +11,7 @@ names. Any mistake is one :class:`~csdream_cli.errors.ConfigError` line.
 from __future__ import annotations
 
 import copy
+import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,6 +63,24 @@ class ResolvedConfig:
 # --------------------------------------------------------------------------- reading YAML
 
 
+class _YamlLoader(yaml.SafeLoader):
+    """PyYAML's safe loader reading numbers as YAML 1.2 (and Python, JSON) do: ``1e-3`` and
+    ``3E+2`` are floats. PyYAML follows YAML 1.1, where a float needs a dot (``1.0e-3``), so a
+    preset's ``lr: 1e-4`` or ``--set agent.entropy=1e-3`` would be the string ``'1e-4'``."""
+
+
+_YamlLoader.add_implicit_resolver(  # copies SafeLoader's resolvers: yaml.safe_load is unchanged
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def load_yaml(text: str) -> Any:
+    """``yaml.safe_load`` with YAML 1.2 exponent floats (see :class:`_YamlLoader`)."""
+    return yaml.load(text, Loader=_YamlLoader)  # noqa: S506 - a SafeLoader subclass
+
+
 def read_yaml(path: Path) -> dict[str, Any]:
     """Read one YAML mapping (a preset, a run's ``config.yaml``, a sweep's manifest): a file that
     cannot be read, is not UTF-8 (:func:`~csdream_cli.rundir.read_text`) or is not valid YAML is one
@@ -71,7 +90,7 @@ def read_yaml(path: Path) -> dict[str, Any]:
     except CsdreamError as exc:
         raise ConfigError(str(exc)) from None
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark else str(path)
@@ -119,7 +138,7 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     if not sep or not key or any(not part for part in key.split(".")):
         raise ConfigError(f"--set '{text}' is not KEY=VALUE (for example --set world_model.lambda_mi=0.2)")
     try:
-        parsed = yaml.safe_load(value) if value.strip() else None
+        parsed = load_yaml(value) if value.strip() else None
     except yaml.YAMLError as exc:
         raise ConfigError(f"--set {key}: value '{value}' is not valid YAML") from exc
     return key.split("."), parsed
