@@ -48,13 +48,25 @@ def test_eval_writes_mean_and_std_of_the_episode_returns(tiny_run):
 
 def test_eval_policy_mode_is_recorded_and_the_same_seed_gives_the_same_returns(tiny_run):
     results = []
+    _csdream("eval", str(tiny_run), "--episodes", "1")  # the run's own policy (sample): eval/400.json
+    default = (tiny_run / "eval" / "400.json").read_bytes()
     for _ in range(2):
         proc = _csdream("eval", str(tiny_run), "--episodes", "1", "--policy", "mode")
-        results.append(json.loads((tiny_run / "eval" / "400.json").read_text()))
+        results.append(json.loads((tiny_run / "eval" / "400-mode.json").read_text()))
         assert "mode" in proc.stdout
     assert [r["policy"] for r in results] == ["mode", "mode"] and results[0]["returns"] == results[1]["returns"]
+    # the run's own (sampled) evaluation of the same checkpoint is not overwritten
+    assert (tiny_run / "eval" / "400.json").read_bytes() == default
     bad = _csdream("eval", str(tiny_run), "--policy", "mod", check=False)
     assert bad.returncode == 2 and "did you mean 'mode'" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_each_way_of_evaluating_a_checkpoint_has_its_own_result_file():
+    from csdream_cli.cli.evaluate import result_stem
+
+    names = {result_stem(400, policy, "sample", split) for policy in ("sample", "mode") for split in ("train", "eval")}
+    assert names == {"400", "400-mode", "400-eval-split", "400-mode-eval-split"}
+    assert result_stem(400, "mode", "mode", "train") == "400"  # a run that evaluates with the mode
 
 
 def test_training_episodes_are_saved_with_the_true_state(tiny_run):

@@ -27,6 +27,18 @@ def _check_split(cfg, split: str) -> None:
 POLICIES = ("sample", "mode")
 
 
+def result_stem(step: int, policy: str, run_policy: str, distractor_split: str) -> str:
+    """File name (without suffix) of an evaluation's results in ``eval/``: ``<step>`` for the run's
+    own policy on the training videos, with ``-<policy>`` and ``-eval-split`` added otherwise, so
+    evaluations of one checkpoint in different ways never overwrite each other."""
+    stem = str(step)
+    if policy != run_policy:
+        stem += f"-{policy}"
+    if distractor_split == "eval":
+        stem += "-eval-split"
+    return stem
+
+
 def _policy(policy: str | None, explore: bool, default: str) -> str:
     """The evaluation's action choice: ``--policy``, ``--explore`` (= sample), else the run's default."""
     if policy is None:
@@ -50,7 +62,8 @@ def evaluate(
     explore: bool = typer.Option(False, "--explore", help="the same as --policy sample"),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
 ) -> None:
-    """Evaluate a checkpoint: prints mean ± std return and writes eval/<step>.json (and .mp4 with --video).
+    """Evaluate a checkpoint: prints mean ± std return and writes eval/<step>.json (and .mp4 with --video);
+    ``eval/<step>-<policy>.json`` for a ``--policy`` other than the run's, ``...-eval-split`` for the held-out videos.
 
     Actions are sampled from the policy (DreamerV3 v1) or its mode, as the run's ``train.eval_policy``
     says unless ``--policy`` does; the JSON records which (``policy``)."""
@@ -102,9 +115,10 @@ def evaluate(
         "policy": policy,
         "seed": seed,
     }
-    out = run.inside(f"eval/{loaded.step}.json")
+    stem = result_stem(loaded.step, policy, cfg.train.eval_policy, distractor_split)
+    out = run.inside(f"eval/{stem}.json")
     if video and first is not None and first.frames:
-        path = write_mp4(first.frames, run.inside(f"eval/{loaded.step}.mp4"), fps=30, scale=4)
+        path = write_mp4(first.frames, run.inside(f"eval/{stem}.mp4"), fps=30, scale=4)
         result["video"] = str(path.relative_to(run.path.resolve()))
     atomic_write_json(out, result)
     table = Table(title=f"evaluation of {run.path} at step {loaded.step}")
