@@ -9,5 +9,8 @@ export MUJOCO_GL=${MUJOCO_GL:-egl}
 # ONEDNN_MAX_CPU_ISA / ATEN_CPU_CAPABILITY limit, e.g.
 # "cpu: AMD EPYC; avx2 yes; avx512f no; avx512_bf16 no; amx_bf16 no; torch capability AVX2; native bf16 no"
 python3 -m csdream_cli.hardware
-# csdream's suite, then each plugin package's own tests (installed above).
-exec python3 -m pytest -q tests plugins/csdream-pybullet/tests plugins/csdream-atari/tests "$@"
+# csdream's suite, then each plugin package's own tests (installed above), on two pytest-xdist
+# workers (one per core of the 2-core machines; tests/conftest.py gives each one torch thread).
+# --dist loadfile keeps a test file on one worker, so a module's shared fixtures (a trained run,
+# the CLI commands of test_failure_classes.py) are built once. -p no:xdist runs it serially.
+exec python3 -m pytest -q -n 2 --dist loadfile tests plugins/csdream-pybullet/tests plugins/csdream-atari/tests "$@"

@@ -11,7 +11,9 @@ os.environ.setdefault("CSDREAM_TEST", "1")
 import pytest
 import torch
 
-torch.set_num_threads(2)
+# Under pytest-xdist (scripts/test.sh runs two workers on the 2-core machines) each worker gets
+# one core; alone, the suite uses both.
+torch.set_num_threads(1 if os.environ.get("PYTEST_XDIST_WORKER") else 2)
 
 
 @pytest.fixture(autouse=True)

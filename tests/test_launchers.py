@@ -251,6 +251,20 @@ def default_sigint():
     signal.signal(signal.SIGINT, previous)
 
 
+def test_ray_starts_its_processes_with_sigint_not_ignored_so_its_tasks_stay_cancellable():
+    import signal
+
+    from csdream_cli.launchers.ray import sigint_not_ignored
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as in `cmd &` of a shell script
+    try:
+        with sigint_not_ignored():
+            assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN  # put back as it was
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 @pytest.fixture(scope="module")
 def local_ray():
     ray = pytest.importorskip("ray")

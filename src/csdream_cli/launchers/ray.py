@@ -13,9 +13,12 @@ Needs the ``ray`` extra (``pip install 'csdream[ray]'``).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from collections import deque
 from collections.abc import Iterator, Mapping, Sequence
@@ -139,8 +142,27 @@ def start_local_ray(ray: ModuleType, num_cpus: int | None = None, temp_dir: Path
     if temp_dir is not None:
         Path(temp_dir).mkdir(parents=True, exist_ok=True)
         extra["_temp_dir"] = str(Path(temp_dir).absolute())
-    ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, log_to_driver=False,
-             logging_level="error", _node_ip_address="127.0.0.1", **extra)
+    with sigint_not_ignored():
+        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, log_to_driver=False,
+                 logging_level="error", _node_ip_address="127.0.0.1", **extra)
+
+
+@contextlib.contextmanager
+def sigint_not_ignored() -> Iterator[None]:
+    """While Ray's processes start, SIGINT is not ignored in this process, so they do not inherit
+    ``SIG_IGN`` (an ignored signal stays ignored across ``exec``). Ray stops a running task on
+    ``ray.cancel`` by interrupting its worker with SIGINT; a sweep started where SIGINT is ignored
+    -- a background job of a shell script (POSIX shells ignore SIGINT in ``cmd &``), a test runner's
+    worker -- would otherwise have tasks that cannot be cancelled, and Ctrl-C or SIGTERM on the
+    sweep would leave their runs going instead of stopping them."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) != signal.SIG_IGN:
+        yield
+        return
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 class RayLauncher:
