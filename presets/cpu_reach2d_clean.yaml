@@ -33,6 +33,7 @@ agent:
   mlp_units: 64
   actor_lr: 1.0e-4
   critic_lr: 1.0e-4
+  compile: steps            # small networks: ~1.7x faster updates; ~1-2 min of compiling the first time
 train:
   steps: 20000
   batch_size: 16

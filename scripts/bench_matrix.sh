@@ -63,9 +63,9 @@ case "$DEVICE" in
     run rssm-fp32 --world-model rssm --precision fp32
     run rssm-bf16 --world-model rssm --precision bf16
     run csrssm-bf16-one-pass-cnn --world-model csrssm --precision bf16 --set world_model.cnn_chunk_frames=0
-    run csrssm-bf16-compile --world-model csrssm --precision bf16 --compile
-    run csrssm-bf16-compile-cuda-graph --world-model csrssm --precision bf16 --compile --cuda-graph
-    run rssm-bf16-compile --world-model rssm --precision bf16 --compile
+    run csrssm-bf16-compile --world-model csrssm --precision bf16 --compile modules
+    run csrssm-bf16-compile-cuda-graph --world-model csrssm --precision bf16 --compile modules --cuda-graph
+    run rssm-bf16-compile --world-model rssm --precision bf16 --compile modules
     ;;
   *)
     run csrssm-fp32 --world-model csrssm --precision fp32

@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Install everything csdream needs on a fresh Debian/Ubuntu machine with Python 3.11:
-# the OpenGL libraries for headless MuJoCo rendering, then the package with its dev extras.
+# the OpenGL libraries for headless MuJoCo rendering and a C++ compiler (torch.compile's CPU kernels,
+# agent.compile), then the package with its dev extras.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-DEBS="libegl1 libopengl0 libgl1-mesa-dri libosmesa6"
+DEBS="libegl1 libopengl0 libgl1-mesa-dri libosmesa6 g++"
 if command -v dpkg-query >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
   missing=""
   for pkg in $DEBS; do
@@ -13,7 +14,7 @@ if command -v dpkg-query >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; 
   if [ -n "$missing" ]; then
     SUDO=""
     [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-    echo "installing Debian packages for headless rendering:$missing"
+    echo "installing Debian packages (headless rendering, C++ compiler):$missing"
     $SUDO apt-get update -qq
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends $missing >/dev/null
   fi

@@ -269,20 +269,84 @@ def test_a_compiled_agent_trains_like_the_eager_one_and_saves_the_same_keys():
         torch.testing.assert_close(value, eager.world_model.state_dict()[name], rtol=1e-3, atol=1e-5)
 
 
-def test_the_critic_graph_is_built_after_the_actor_update_so_the_two_never_coexist(monkeypatch):
-    from csdream_cli.agent import agent as agent_module
+@pytest.mark.filterwarnings("ignore::UserWarning")
+@pytest.mark.parametrize("kind, space, backend", [
+    ("csrssm", BOX, "inductor"),  # what runs: inductor's fused kernels, the quickstart's world model
+    ("rssm", gymnasium.spaces.Discrete(3), "aot_eager"),  # the other paths traced and differentiated, no codegen
+])
+def test_compiled_steps_train_like_the_eager_agent_on_the_same_random_stream(kind, space, backend, monkeypatch):
+    from csdream_cli.agent import compile as compile_module
 
+    monkeypatch.setattr(compile_module, "STEP_BACKEND", backend)
+    eager = make_agent(kind, space)
+    compiled = make_agent(kind, space, cfg=AgentConfig(**{**AGENT.model_dump(), "compile": "steps"}))
+    assert compiled.compiled == ["world_model._filter", "imagine_step", "critic_loss"]
+    assert compiled.state_dict()["world_model"].keys() == eager.state_dict()["world_model"].keys()
+    discrete = isinstance(space, gymnasium.spaces.Discrete)
+    for step, batch in enumerate([make_batch(3 if discrete else 2, seed, discrete) for seed in (0, 1)]):
+        torch.manual_seed(step)
+        eager_metrics = eager.train_step(batch)
+        eager_rng = torch.get_rng_state()
+        torch.manual_seed(step)
+        compiled_metrics = compiled.train_step(batch)
+        # the compiled steps draw no numbers of their own: both consumed the same random stream
+        assert torch.equal(torch.get_rng_state(), eager_rng)
+        for key in ("wm/loss", "wm/image", "wm/reward", "wm/kl_dyn_s" if kind == "csrssm" else "wm/kl_dyn",
+                    "actor/loss", "actor/entropy", "critic/loss", "return/mean"):
+            assert compiled_metrics[key] == pytest.approx(eager_metrics[key], rel=1e-4, abs=1e-5), (step, key)
+    for network in ("world_model", "actor", "critic"):  # the same two updates were applied
+        for name, value in getattr(compiled, network).state_dict().items():
+            torch.testing.assert_close(value, getattr(eager, network).state_dict()[name], rtol=1e-4, atol=1e-5)
+
+
+def test_the_step_functions_draw_no_random_numbers_when_handed_their_noise():
+    from csdream_cli.agent.behavior import imagine_step
+
+    agent = make_agent("csrssm")
+    wm = agent.world_model
+    _, start = agent.train_world_model(make_batch())
+    state = {k: start[k][:4] for k in ("deter", "stoch")}
+    action_noise, latent_noise = agent.actor.noise(4, "cpu"), wm.s_branch.latent_noise(4, "cpu")
+    before = torch.get_rng_state()
+    imagine_step(wm, agent.actor, wm.policy_features(state), state, action_noise, latent_noise)
+    initial = wm.initial(1)
+    posterior = {k: v[:4] for k, v in wm.initial(4).items()}
+    embed = wm.encode(make_batch()["image"][:, 0].repeat(2, 1, 1, 1))
+    c_noise, s_noise = wm.c_branch.latent_noise(4, "cpu"), wm.s_branch.latent_noise(4, "cpu")
+    before = torch.get_rng_state()
+    wm._filter(posterior, torch.zeros(4, 2), wm.c_branch.obs_out.project_embed(embed),
+               wm.s_branch.obs_out.project_embed(embed), None, initial, c_noise, s_noise)
+    assert torch.equal(torch.get_rng_state(), before)
+
+
+def test_compiling_without_a_cpp_compiler_is_one_clear_error_before_any_update(monkeypatch):
+    from csdream_cli.agent import compile as compile_module
+
+    monkeypatch.delenv("CXX", raising=False)
+    monkeypatch.setattr(compile_module.shutil, "which", lambda name: None)
+    with pytest.raises(ConfigError, match=r"agent.compile: steps needs a C\+\+ compiler .*agent.compile=off"):
+        make_agent(cfg=AgentConfig(**{**AGENT.model_dump(), "compile": "steps"}))
+    make_agent()  # eager needs none
+
+
+def test_agent_compile_accepts_its_earlier_boolean_form():
+    assert AgentConfig(compile=True).compile == "modules" and AgentConfig(compile=False).compile == "off"
+    with pytest.raises(ValueError, match="steps"):
+        AgentConfig(compile="step")
+
+
+def test_the_critic_graph_is_built_after_the_actor_update_so_the_two_never_coexist(monkeypatch):
     agent = make_agent()
     _, start = agent.train_world_model(make_batch())
     seen = {}
-    original = agent_module.critic_loss
+    original = agent._critic_loss
 
     def recording_critic_loss(*args, **kwargs):
         param = next(agent.actor.parameters())
         seen["actor_steps"] = int(agent.actor_optimizer.state[param]["step"]) if param in agent.actor_optimizer.state else 0
         return original(*args, **kwargs)
 
-    monkeypatch.setattr(agent_module, "critic_loss", recording_critic_loss)
+    monkeypatch.setattr(agent, "_critic_loss", recording_critic_loss)
     metrics = agent.train_behavior(start)
     assert seen["actor_steps"] == 1  # the actor had stepped (its graph freed) when the critic loss was built
     assert list(metrics)[:2] == ["actor/loss", "actor/entropy"]

@@ -29,12 +29,15 @@ def test_bench_prints_every_figure_and_a_json_line():
     per_iteration = result["peak_rss_gib_per_iteration"]  # warm-up + timed, never decreasing
     assert len(per_iteration) == 2 and 0 < per_iteration[0] <= per_iteration[1] <= result["peak_rss_gib"]
     assert result["env_steps_per_hour"] > 0 and 0 <= result["time_outside_updates"] <= 1
+    assert result["updates_per_s"] == pytest.approx(1 / result["train_step"]["median_s"])
+    # contention: the cores other processes kept busy while the steps were timed (Linux: /proc/stat)
+    assert 0 <= result["other_processes_cores"] <= result["cpu_count"]
     assert result["parameters"]["world_model (total)"] > 0 and result["parameters"]["actor"] > 0
     replay = result["replay"]
     assert replay["steps"] == 3000 and replay["memmap"] is False and replay["frame_bytes"] == 16 * 16 * 3
     # the filled ring holds the frames once: no copies beyond the frame and its few scalars
     assert replay["frame_bytes"] * 0.8 < replay["resident_bytes_per_step"] < replay["frame_bytes"] * 2 + 4096
-    assert result["allocator"] in ("glibc, freed memory kept", "system default") and result["compile"] is False
+    assert result["allocator"] in ("glibc, freed memory kept", "system default") and result["compile"] == "off"
     assert result["cuda_graph"] is False
     # no --precision: the preset's agent.precision, auto, resolved for this machine as training does
     assert result["precision_requested"] == "auto"
@@ -55,7 +58,7 @@ def test_bench_prints_every_figure_and_a_json_line():
     assert result["op_breakdown"]["efficiency_ceiling"] == pytest.approx(
         result["flops"]["total"] / flop_op_s / 1e9 / result["matmul_gflops"])
     assert "even if every other op and all Python took no time" in " ".join(proc.stdout.split())
-    for label in ("train step", "FLOPs per step", "matmul GFLOP/s", "step efficiency", "peak RSS",
+    for label in ("train step", "updates per second", "CPU other processes took", "FLOPs per step", "matmul GFLOP/s", "step efficiency", "peak RSS",
                   "environment agent steps/s", "env steps per hour", "replay of 3,000 steps", "allocator"):
         assert label in proc.stdout
     # a CUDA-graph run (`--cuda-graph`) times whole steps only: its table has no split rows

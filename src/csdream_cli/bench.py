@@ -16,6 +16,7 @@ does besides its replay.
 from __future__ import annotations
 
 import contextlib
+import os
 import statistics
 import time
 from collections.abc import Iterator
@@ -78,11 +79,32 @@ def flop_counter() -> Any:
 @contextlib.contextmanager
 def _eager(agent: Any) -> Iterator[None]:
     """Run compiled modules eagerly inside (a FLOP counter sees no ATen ops in compiled kernels)."""
-    if not agent.cfg.compile:
+    if agent.cfg.compile == "off":
         yield
         return
     with torch.compiler.set_stance("force_eager"):
         yield
+
+
+def cpu_seconds() -> tuple[float, float] | None:
+    """``(busy CPU seconds of the whole machine, this process's CPU seconds)`` so far, from
+    ``/proc/stat`` and :func:`os.times`; None where there is no ``/proc/stat``."""
+    try:
+        with open("/proc/stat") as stat:
+            fields = [int(v) for v in stat.readline().split()[1:8]]
+    except (OSError, ValueError):
+        return None
+    user, nice, system, _idle, _iowait, irq, softirq = fields
+    own = os.times()
+    return (user + nice + system + irq + softirq) / os.sysconf("SC_CLK_TCK"), own.user + own.system
+
+
+def other_processes_cores(before: tuple[float, float] | None, after: tuple[float, float] | None,
+                          wall_s: float) -> float | None:
+    """Cores kept busy by other processes on average between two :func:`cpu_seconds` readings."""
+    if before is None or after is None or wall_s <= 0:
+        return None
+    return max(0.0, (after[0] - before[0]) - (after[1] - before[1])) / wall_s
 
 
 def _sync(device: torch.device) -> None:
@@ -150,7 +172,7 @@ def run_benchmark(
     env_steps: int = 200,
     threads: int | None = None,
     log=print,
-    compile: bool = False,
+    compile: str | None = None,
     replay_steps: int = 100_000,
     replay_memmap: bool = False,
     op_breakdown: bool = False,
@@ -174,8 +196,8 @@ def run_benchmark(
     from .training.evaluate import action_dim
 
     overrides = list(overrides or [])
-    if compile:
-        overrides.append("agent.compile=true")
+    if compile is not None:  # off | modules | steps; None: the preset's agent.compile
+        overrides.append(f"agent.compile={compile}")
     if cuda_graph:
         overrides.append("agent.cuda_graph=true")
     cfg = bench_config(preset, world_model, precision, overrides)
@@ -202,7 +224,7 @@ def run_benchmark(
     result["parameters"] = parameter_counts(agent)
     log(f"benchmarking {cfg.world_model.name} ({result['variant']}) {precision} ({agent.precision_reason}) on {torch_device}, "
         f"batch {cfg.train.batch_size}x{cfg.train.batch_length}, {torch.get_num_threads()} threads, "
-        f"compile {'on' if cfg.agent.compile else 'off'}, allocator: {allocator}")
+        f"compile {cfg.agent.compile}, allocator: {allocator}")
     wm_times, beh_times, step_times, matmul_rates, peak_after = [], [], [], [], []
     if cfg.agent.cuda_graph:  # eager warm-up steps and the capture, before the requested warm-up
         captures = 0
@@ -210,10 +232,12 @@ def run_benchmark(
             agent.train_step(batch)
             captures += 1
         log(f"  captured the train step as a CUDA graph after {captures} steps")
+    timed_cpu: list[tuple[float, float] | None] = []
     for i in range(warmup + iters):
         if i >= warmup:  # the hardware limit measured next to each step: both see the same machine load
             matmul_rates.append(matmul_gflops(precision, torch_device, iters=4))
         _sync(torch_device)
+        cpu_before = cpu_seconds()
         t0 = time.perf_counter()
         if cfg.agent.cuda_graph:
             agent.train_step(batch)
@@ -226,6 +250,7 @@ def run_benchmark(
         _sync(torch_device)
         t2 = time.perf_counter()
         if i >= warmup:
+            timed_cpu.append(other_processes_cores(cpu_before, cpu_seconds(), t2 - t0))
             wm_times.append(t1 - t0)
             beh_times.append(t2 - t1)
             step_times.append(t2 - t0)
@@ -236,6 +261,11 @@ def run_benchmark(
     result["world_model_update"] = None if cfg.agent.cuda_graph else _stats(wm_times)
     result["behavior_update"] = None if cfg.agent.cuda_graph else _stats(beh_times)
     result["train_step"] = _stats(step_times)
+    result["updates_per_s"] = 1.0 / result["train_step"]["median_s"]
+    # contention: how much of the machine other processes took while the steps were timed
+    others = [c for c in timed_cpu if c is not None]
+    result["other_processes_cores"] = statistics.median(others) if others else None
+    result["cpu_count"] = os.cpu_count()
     result["peak_rss_gib"] = peak_rss_gib()
     # after each step (warm-up included): a value still rising at the end means memory that is
     # not reused from step to step (allocator fragmentation, a leak)
@@ -288,7 +318,7 @@ def render(result: dict[str, Any], console) -> None:
     from rich.markup import escape
     from rich.table import Table
 
-    compiled = (", compiled" if result.get("compile") else "") + (", CUDA graph" if result.get("cuda_graph") else "")
+    compiled = (f", compiled ({result['compile']})" if result.get("compile") not in ("off", None) else "") + (", CUDA graph" if result.get("cuda_graph") else "")
     table = Table(title=f"csdream bench: {result['world_model']} {result['precision']} on {result['device']}{compiled}")
     table.add_column("figure")
     table.add_column("value", justify="right")
@@ -299,6 +329,11 @@ def render(result: dict[str, Any], console) -> None:
         if s is None:  # a CUDA-graph replay times whole steps only
             continue
         table.add_row(escape(f"{key.replace('_', ' ')} (median [min, max])"), f"{s['median_s']:.3f} s [{s['min_s']:.3f}, {s['max_s']:.3f}]")
+    table.add_row("updates per second (one train step each; median)", f"{result['updates_per_s']:.2f}")
+    others = result.get("other_processes_cores")
+    if others is not None:
+        table.add_row("CPU other processes took while the steps were timed (median)",
+                      f"{others:.2f} of {result['cpu_count']} cores")
     f = result["flops"]
     table.add_row("FLOPs per step (world model / behaviour / total)",
                   f"{f['world_model'] / 1e12:.3f} / {f['behavior'] / 1e12:.3f} / {f['total'] / 1e12:.3f} TFLOP")

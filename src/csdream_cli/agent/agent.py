@@ -24,7 +24,9 @@ from torch import Tensor, nn
 from ..errors import ConfigError
 from ..world_models.base import Batch, WorldModel, action_spec
 from ..world_models.branch import State
-from .behavior import Actor, actor_objective, critic_loss, make_critic, update_slow_critic
+from .behavior import (
+    Actor, ImagineStep, actor_objective, critic_loss, imagine_step, make_critic, update_slow_critic,
+)
 from .config import AgentConfig
 from .cuda_graph import CapturedTrainStep
 from .returns import ReturnNormalizer
@@ -155,12 +157,26 @@ class Agent:
         self.wm_optimizer = _adam(world_model.parameters(), wm_cfg.lr, wm_cfg.eps, graphed)
         self.actor_optimizer = _adam(self.actor.parameters(), cfg.actor_lr, cfg.ac_eps, graphed)
         self.critic_optimizer = _adam(self.critic.parameters(), cfg.critic_lr, cfg.ac_eps, graphed)
-        #: qualified names of the modules compiled by ``agent.compile`` (see :mod:`.compile`)
+        #: what ``agent.compile`` compiled (see :mod:`.compile`): qualified module names (``modules``)
+        #: or step functions (``steps``)
         self.compiled: list[str] = []
-        if cfg.compile:
+        #: one imagination step and the critic loss: compiled by ``agent.compile: steps``
+        self._imagine_step: ImagineStep = imagine_step
+        self._critic_loss = critic_loss
+        if cfg.compile != "off":
+            from .compile import check_compiler
+
+            check_compiler(cfg.compile, self.device)
+        if cfg.compile == "modules":
             from .compile import compile_networks
 
             self.compiled = compile_networks(self.world_model, self.actor, self.critic, self.slow_critic)
+        elif cfg.compile == "steps":
+            from .compile import compile_step
+
+            self.compiled = [f"world_model.{name}" for name in self.world_model.compile_steps(compile_step)]
+            self._imagine_step, self._critic_loss = compile_step(imagine_step), compile_step(critic_loss)
+            self.compiled += ["imagine_step", "critic_loss"]
         self._wm_metric_names: list[str] = []
         #: ``agent.cuda_graph``: the train step, captured after a few eager steps (see :mod:`.cuda_graph`)
         self._graphed_step: CapturedTrainStep | None = None
@@ -230,7 +246,9 @@ class Agent:
         wm, cfg = self.world_model, self.cfg
         start = {k: start_states[k].detach() for k in ("deter", "stoch", "is_terminal")}
         with self._autocast(), frozen(wm, self.critic):
-            actor = actor_objective(wm, self.actor, self.critic, self.normalizer, start, cfg, self.reinforce)
+            actor = actor_objective(
+                wm, self.actor, self.critic, self.normalizer, start, cfg, self.reinforce, self._imagine_step
+            )
         metrics = dict(actor.metrics)
         # The actor's backward frees its graph before the critic's is built, so the update's peak
         # memory holds one of the two graphs, not both. The critic loss reads only detached
@@ -240,7 +258,9 @@ class Agent:
             "actor", actor.loss, actor_finite, self.actor_optimizer, self.actor, cfg.ac_grad_clip
         )
         with self._autocast():
-            value_loss = critic_loss(self.critic, self.slow_critic, actor.features, actor.returns, actor.weight, cfg)
+            value_loss = self._critic_loss(
+                self.critic, self.slow_critic, actor.features, actor.returns, actor.weight, cfg
+            )
         metrics["critic/loss"] = value_loss.detach()
         critic_finite = _all_finite([metrics["critic/loss"]], self.device)
         critic_grads = self._optimize(

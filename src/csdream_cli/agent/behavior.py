@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -22,7 +23,7 @@ from torch import Tensor, nn
 from ..world_models.base import WorldModel
 from ..world_models.blocks import MLP, output_linear
 from ..world_models.branch import State
-from ..world_models.distributions import mode_one_hot, straight_through, unimix_logits
+from ..world_models.distributions import mode_one_hot, one_hot_noise, straight_through, unimix_logits
 from ..world_models.heads import TwoHotHead
 from .config import AgentConfig
 from .returns import ReturnNormalizer, discount_weights, lambda_returns
@@ -36,8 +37,12 @@ class NormalActionDist:
     def __init__(self, mean: Tensor, std: Tensor) -> None:
         self.mean, self.std = mean.float(), std.float()
 
-    def sample(self) -> Tensor:
-        return self.mean + self.std * torch.randn_like(self.mean)
+    def sample(self, noise: Tensor | None = None) -> Tensor:
+        """``mean + std * noise``; ``noise``: standard normals shaped like the mean (drawn if None)."""
+        return self.mean + self.std * (torch.randn_like(self.mean) if noise is None else noise)
+
+    def params(self) -> tuple[Tensor, ...]:
+        return self.mean, self.std
 
     def mode(self) -> Tensor:
         return self.mean
@@ -49,10 +54,6 @@ class NormalActionDist:
         z = (action.float() - self.mean) / self.std
         return (-0.5 * z.square() - torch.log(self.std) - 0.5 * math.log(2 * math.pi)).sum(-1)
 
-    @staticmethod
-    def stack(dists: list[NormalActionDist]) -> NormalActionDist:
-        return NormalActionDist(torch.stack([d.mean for d in dists]), torch.stack([d.std for d in dists]))
-
 
 class OneHotActionDist:
     """Categorical over one-hot actions with unimixed log-probs; straight-through samples."""
@@ -60,8 +61,12 @@ class OneHotActionDist:
     def __init__(self, logits: Tensor) -> None:
         self.logits = logits.float()
 
-    def sample(self) -> Tensor:
-        return straight_through(self.logits.exp())  # the logits are normalised log-probs
+    def sample(self, noise: Tensor | None = None) -> Tensor:
+        """Straight-through one-hot sample; ``noise``: :func:`one_hot_noise` uniforms (drawn if None)."""
+        return straight_through(self.logits.exp(), noise)  # the logits are normalised log-probs
+
+    def params(self) -> tuple[Tensor, ...]:
+        return (self.logits,)
 
     def mode(self) -> Tensor:
         return mode_one_hot(self.logits)
@@ -72,10 +77,6 @@ class OneHotActionDist:
 
     def log_prob(self, action: Tensor) -> Tensor:
         return (torch.log_softmax(self.logits, -1) * action.float()).sum(-1)
-
-    @staticmethod
-    def stack(dists: list[OneHotActionDist]) -> OneHotActionDist:
-        return OneHotActionDist(torch.stack([d.logits for d in dists]))
 
 
 ActionDist = NormalActionDist | OneHotActionDist
@@ -99,10 +100,27 @@ class Actor(nn.Module):
         std = (self.max_std - self.min_std) * torch.sigmoid(self.std_out(x).float() + 2.0) + self.min_std
         return NormalActionDist(mean, std)
 
+    def distribution(self, params: tuple[Tensor, ...]) -> ActionDist:
+        """The action distribution whose :meth:`~NormalActionDist.params` are ``params``."""
+        return OneHotActionDist(*params) if self.std_out is None else NormalActionDist(*params)
+
+    def noise(self, batch_size: int, device: torch.device | str) -> Tensor:
+        """The random numbers one ``sample()`` of ``batch_size`` actions draws (see :func:`imagine_step`)."""
+        size = self.out.out_features
+        if self.std_out is None:
+            return one_hot_noise((batch_size, size), device)
+        return torch.randn(batch_size, size, device=device)
+
 
 def make_critic(feature_size: int, cfg: AgentConfig) -> TwoHotHead:
     """``V(h^s, s)``: two-hot over ``critic_bins`` bins, zero-initialised output (v1 outscale 0)."""
     return TwoHotHead(feature_size, cfg.mlp_units, cfg.mlp_layers, cfg.critic_bins, 0.0)
+
+
+#: :func:`imagine_step`'s signature (the compiled form of ``agent.compile: steps`` has it too)
+ImagineStep = Callable[
+    [WorldModel, Actor, Tensor, State, Tensor, Tensor], tuple[tuple[Tensor, ...], Tensor, State, Tensor]
+]
 
 
 @dataclass
@@ -120,23 +138,43 @@ class Imagination:
     policy: ActionDist
 
 
-def imagine(world_model: WorldModel, actor: Actor, start: State, horizon: int) -> Imagination:
+def imagine_step(
+    world_model: WorldModel, actor: Actor, features: Tensor, state: State, action_noise: Tensor, latent_noise: Tensor
+) -> tuple[tuple[Tensor, ...], Tensor, State, Tensor]:
+    """One step of :func:`imagine`: the actor on ``sg(features)``, an action from ``action_noise``
+    (:meth:`Actor.noise`), ``img_step`` with the prior sample from ``latent_noise``
+    (``policy_branch.latent_noise``). Draws no random numbers, so ``agent.compile: steps`` can
+    compile it. Returns ``(policy params, action, next state, next features)``."""
+    dist = actor(features.detach())
+    action = dist.sample(action_noise)
+    state = world_model.img_step(state, action, latent_noise)
+    return dist.params(), action, state, world_model.policy_features(state)
+
+
+def imagine(
+    world_model: WorldModel, actor: Actor, start: State, horizon: int, step: ImagineStep = imagine_step
+) -> Imagination:
     """Roll out ``horizon`` steps of ``img_step`` under the actor, which sees ``sg(features)``.
 
     Gradients flow from the actions through the dynamics (for ``actor_grad='dynamics'``); call
     under ``torch.no_grad()`` for REINFORCE. The last state's action is never used (v1 drops it
-    with ``[:-1]``), so the actor is not evaluated there.
+    with ``[:-1]``), so the actor is not evaluated there. ``step``: :func:`imagine_step` or its
+    compiled form; the noise of each step is drawn here (the action's, then the latent's: the
+    order in which an eager step samples).
     """
     state = {"deter": start["deter"], "stoch": start["stoch"]}
-    features, actions, dists = [world_model.policy_features(state)], [], []
+    features, actions, params = [world_model.policy_features(state)], [], []
+    batch, device = start["deter"].shape[0], start["deter"].device
     for _ in range(horizon):
-        dist = actor(features[-1].detach())
-        action = dist.sample()
-        state = world_model.img_step(state, action)
-        features.append(world_model.policy_features(state))
+        action_noise = actor.noise(batch, device)
+        latent_noise = world_model.policy_branch.latent_noise(batch, device)
+        dist_params, action, state, next_features = step(world_model, actor, features[-1], state, action_noise,
+                                                         latent_noise)
+        features.append(next_features)
         actions.append(action)
-        dists.append(dist)
-    return Imagination(torch.stack(features), torch.stack(actions), type(dists[0]).stack(dists))
+        params.append(dist_params)
+    policy = actor.distribution(tuple(torch.stack(p) for p in zip(*params)))
+    return Imagination(torch.stack(features), torch.stack(actions), policy)
 
 
 @dataclass
@@ -161,6 +199,7 @@ def actor_objective(
     start: State,
     cfg: AgentConfig,
     reinforce: bool,
+    step: ImagineStep = imagine_step,
 ) -> ActorObjective:
     """Imagine from ``start`` and compute the actor loss (v1 ``ImagActorCritic.loss``).
 
@@ -173,10 +212,10 @@ def actor_objective(
     gamma = cfg.discount
     if reinforce:
         with torch.no_grad():
-            traj = imagine(world_model, actor, start, cfg.horizon)
+            traj = imagine(world_model, actor, start, cfg.horizon, step)
         policy = actor(traj.features[:-1])  # one batched pass for log pi and entropy
     else:
-        traj = imagine(world_model, actor, start, cfg.horizon)
+        traj = imagine(world_model, actor, start, cfg.horizon, step)
         policy = traj.policy
     features = traj.features
     with torch.set_grad_enabled(torch.is_grad_enabled() and not reinforce):

@@ -1,27 +1,41 @@
-"""``agent.compile``: ``torch.compile`` the networks the time loops call (``--compile`` in ``csdream bench``).
+"""``agent.compile``: ``torch.compile`` for CPU-sized and GPU-sized networks (``--compile`` in ``csdream bench``).
 
-Compiled in place with :meth:`torch.nn.Module.compile`, so parameter names, ``state_dict`` and
-checkpoints are those of the eager modules: a run trained with ``agent.compile: true`` resumes or
-is probed without it. The units compiled are the ones that repeat inside the observe and imagine
-loops (the LayerNorm GRU cells, the Linear+LayerNorm+SiLU blocks and MLPs, the heads' trunks) and the image
-encoder/decoder; the loops themselves stay Python (64 observe steps or 15 imagination steps
-unrolled into one graph would take minutes to compile and recompile for every sequence length).
-Dynamo's default shape policy applies: a second batch size (acting with 1 environment, observing
-``batch_size`` sequences, imagining from ``batch_size * batch_length`` states) recompiles once with
-dynamic shapes.
+Two modes:
 
-Measured on the 2-core CPU this project targets (``csdream bench --preset walker_run_clean
---compile``, alternating with eager runs): no gain (8.36 s against 8.21 s per csrssm train step,
-+0.6 GiB peak memory, ~50 s of compiling in the first steps): the step is matmul-bound there and
-the elementwise work it fuses is small. It is meant for GPUs, where the per-step kernels are
-launch-bound; off by default.
+* ``steps`` (:func:`compile_step`): the function one step of each time loop runs -- the world
+  model's observe step (:meth:`~csdream_cli.world_models.base.WorldModel.compile_steps`) and
+  :func:`~.behavior.imagine_step` -- and the critic loss, each compiled whole (forward and
+  backward), while the 16-64-step loops stay Python. Small networks are bound by the number of
+  ops, not by FLOPs: inductor fuses a step's dozens of element-wise ops, LayerNorms and gates
+  into a few C++ loops. The steps draw no random numbers (their noise is drawn outside, in the
+  eager order), so a compiled run sees the random stream of an eager one. Measured on the 2-core
+  Xeon (``csdream bench --preset quickstart --threads 1``): see the README's Performance table.
+  Compiling takes about a minute the first time on a machine, seconds once inductor's cache
+  (``/tmp/torchinductor_$USER``) holds the kernels.
+* ``modules`` (:func:`compile_networks`): the networks the loops call, in place.
+  Measured on the 2-core CPU this project targets (``csdream bench --preset walker_run_clean
+  --compile``, alternating with eager runs): no gain (8.36 s against 8.21 s per csrssm train
+  step, +0.6 GiB peak memory, ~50 s of compiling in the first steps): the step is matmul-bound
+  there and the elementwise work it fuses is small. Meant for GPUs, where the per-step kernels
+  are launch-bound.
+
+Either way parameter names, ``state_dict`` and checkpoints are those of the eager modules: a run
+trained compiled resumes or is probed without it. Unrolling a whole loop into one graph was
+measured too (the actor objective with its 15 imagination steps): 1.8x faster behaviour updates
+than eager, but ~5 minutes of compiling on a fresh machine, so it is not offered.
 """
 
 from __future__ import annotations
 
+import os
+import shutil
+from collections.abc import Callable
+from typing import Any
+
 import torch
 from torch import nn
 
+from ..errors import ConfigError
 from ..world_models.blocks import MLP, ConvDecoder, ConvEncoder, DenseNormAct, LayerNormGRUCell
 from ..world_models.branch import PosteriorTrunk
 
@@ -31,15 +45,45 @@ COMPILED_TYPES: tuple[type[nn.Module], ...] = (
 )
 
 
+def _raise_recompile_limit() -> None:
+    # Instances of one class share a code object, and Dynamo's cache per code object is 8 graphs
+    # by default: room for every instance x grad mode (frozen in the behaviour update) x shape.
+    torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
+
+
+#: the ``torch.compile`` backend of :func:`compile_step` (the tests trace some paths with ``aot_eager``)
+STEP_BACKEND = "inductor"
+
+
+def check_compiler(mode: str, device: torch.device) -> None:
+    """``agent.compile`` on a CPU needs a C++ compiler: inductor writes C++ kernels and builds them
+    (``$CXX``, else g++, c++ or clang++). Raise one clear :class:`ConfigError` where none is found,
+    before the first update would fail deep inside ``torch.compile``."""
+    if mode == "off" or device.type != "cpu":
+        return
+    candidates = [os.environ["CXX"]] if os.environ.get("CXX") else ["g++", "c++", "clang++"]
+    if not any(shutil.which(c) for c in candidates):
+        raise ConfigError(
+            f"agent.compile: {mode} needs a C++ compiler on a CPU ({' or '.join(candidates)} not found): "
+            "install g++ (scripts/install.sh does) or set agent.compile=off"
+        )
+
+
+def compile_step(function: Callable[..., Any]) -> Callable[..., Any]:
+    """``torch.compile(function)`` with static shapes: each call site has one shape (a batch of
+    sequences, the imagination's start states), and a new shape -- acting, a probe's batch --
+    gets a graph of its own rather than slower shape-generic kernels."""
+    _raise_recompile_limit()
+    return torch.compile(function, dynamic=False, backend=STEP_BACKEND)
+
+
 def compile_networks(*networks: nn.Module) -> list[str]:
     """Compile, in place, every outermost submodule of ``networks`` of a :data:`COMPILED_TYPES` type.
 
     Returns:
         the compiled modules' qualified names (``"0.s_branch.gru"``: network index, then path).
     """
-    # Instances of one class share a code object, and Dynamo's cache per code object is 8 graphs
-    # by default: room for every instance x grad mode (frozen in the behaviour update) x shape.
-    torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
+    _raise_recompile_limit()
     compiled: list[str] = []
     for index, network in enumerate(networks):
         inside: list[str] = []

@@ -3,11 +3,16 @@ hyperparameters for the behavior policy as in DreamerV3")."""
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, get_args
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from ..config.base import PluginConfig
+
+
+CompileMode = Literal["off", "modules", "steps"]
+#: the values of ``agent.compile`` (``csdream bench --compile``)
+COMPILE_MODES: tuple[str, ...] = get_args(CompileMode)
 
 
 class AgentConfig(PluginConfig):
@@ -46,16 +51,26 @@ class AgentConfig(PluginConfig):
         "bf16 on a CPU without native bf16 runs emulated, many times slower, with a warning",
     )
 
-    compile: bool = Field(
-        False,
-        description="torch.compile the per-step networks (GRU cells, MLPs, heads, encoder/decoder); "
-        "the first updates are slower while they compile",
+    compile: CompileMode = Field(
+        "off",
+        description="torch.compile: 'steps' compiles the function one step of the observe and imagination "
+        "loops runs, and the critic loss (fastest for small networks on a CPU); 'modules' the networks those "
+        "loops call (GRU cells, MLPs, heads, encoder/decoder); true means 'modules', false 'off'. "
+        "The first updates are slower while they compile",
     )
     cuda_graph: bool = Field(
         False,
         description="CUDA only: capture the whole train step (both updates, all Adam steps) as one CUDA graph "
         "after 3 eager steps and replay it; removes the launch cost of the many small kernels",
     )
+
+    @field_validator("compile", mode="before")
+    @classmethod
+    def _compile_bool(cls, value: object) -> object:
+        """``agent.compile: true`` (the setting's earlier, boolean form) is ``modules``; false is ``off``."""
+        if isinstance(value, bool):
+            return "modules" if value else "off"
+        return value
 
     @model_validator(mode="after")
     def _ordered_ranges(self) -> AgentConfig:

@@ -24,7 +24,10 @@ def bench(
     warmup: int = typer.Option(1, "--warmup", min=0, help="untimed train steps first"),
     env_steps: int = typer.Option(200, "--env-steps", min=0, help="random-policy agent steps to time the simulator (0: skip; then the simulator is not even built where its plugin declares its spaces, as dmc does)"),
     threads: int = typer.Option(None, "--threads", min=1, help="torch threads (default: the preset's train.threads, else torch's choice)"),
-    compile: bool = typer.Option(False, "--compile/--no-compile", help="torch.compile the networks (agent.compile)"),
+    compile: str = typer.Option(
+        None, "--compile",
+        help="off | modules | steps: what torch.compile compiles (agent.compile; steps: each time step's function, "
+             "fastest for small networks on a CPU; default: the preset's)"),
     replay_steps: int = typer.Option(100_000, "--replay-steps", min=0,
                                      help="fill a replay of this many steps and report its memory (0: skip; 1000000 for the full size)"),
     replay_memmap: bool = typer.Option(False, "--replay-memmap", help="measure the on-disk memory-mapped replay (train.replay_memmap)"),
@@ -34,10 +37,13 @@ def bench(
     as_json: bool = typer.Option(False, "--json", help="also print everything as one JSON line"),
 ) -> None:
     """Benchmark one full train step (world model + behaviour) of a preset on this machine."""
+    from ..agent.config import COMPILE_MODES
     from ..bench import render, run_benchmark
 
     if world_model not in ("csrssm", "rssm"):
         raise ConfigError(f"--world-model '{world_model}' is not csrssm or rssm{did_you_mean(world_model, ('csrssm', 'rssm'))}")
+    if compile is not None and compile not in COMPILE_MODES:
+        raise ConfigError(f"--compile '{compile}' is not off, modules or steps{did_you_mean(compile, COMPILE_MODES)}")
     if precision is not None and precision not in PRECISIONS:
         raise ConfigError(f"--precision '{precision}' is not auto, fp32 or bf16{did_you_mean(precision, PRECISIONS)}")
     result = run_benchmark(preset, world_model, precision, device, iters, warmup, overrides, env_steps,

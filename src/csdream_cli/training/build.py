@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -60,6 +61,8 @@ def load_run(path: Path, checkpoint: str | int = "latest", device: torch.device 
     data = load_checkpoint(ckpt_path, map_location=device)
     check_compatible(data, ckpt_path, cfg.world_model.name, cfg.simulator.name)
     env = make_simulator(cfg, seed=cfg.seed, split="eval")
+    # analysis runs a few passes of new shapes: compiling them would take longer than running them
+    cfg = dataclasses.replace(cfg, agent=cfg.agent.model_copy(update={"compile": "off"}))
     try:
         agent = build_agent(cfg, env.observation_space.shape, env.action_space, torch.device(device))
     finally:

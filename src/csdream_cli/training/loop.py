@@ -150,6 +150,7 @@ class Trainer:
         self._sums: dict[str, float] = {}  # update metrics summed since the last logged row
         self._random_baseline: dict[str, Any] | None = None
         self._summed = 0
+        self._announced_compile = False  # the first compiled update says why it waits
 
     def close(self) -> None:
         """Close the simulator (``train`` does it when it returns); closing twice is harmless."""
@@ -284,6 +285,13 @@ class Trainer:
         tc, c = self.train_cfg, self.counters
         batch_np = self.replay.sample(tc.batch_size, tc.batch_length, self.sampler_rng)
         batch = batch_to_device(batch_np, self.device)
+        if not self._announced_compile and self.agent.compiled:
+            self._announced_compile = True  # the first compiled update waits for the compiler
+            self.console.print(
+                f"compiling the train step (agent.compile: {self.agent.cfg.compile}): the first updates wait for it, "
+                "1-3 minutes on a fresh machine, seconds once torch's cache holds the kernels",
+                highlight=False, soft_wrap=True,
+            )
         metrics = self.agent.train_step(batch)
         c.updates += 1
         bad = metrics.get("nonfinite")

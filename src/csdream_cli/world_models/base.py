@@ -61,6 +61,8 @@ Methods (``...`` = any leading shape)
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
+from typing import Any
 
 import gymnasium
 import torch
@@ -126,6 +128,9 @@ class WorldModel(nn.Module, abc.ABC):
         self.action_size, self.discrete_actions = action_spec(action_space)
         self.encoder = ConvEncoder(self.obs_shape, config.cnn_depth)
         self.embed_size = self.encoder.out_features
+        #: ``agent.compile: steps``: the compiled function one step of the observe loop runs
+        #: (:meth:`compile_steps`); None runs it eagerly
+        self._observe_step: Any = None
 
     def _build_heads(self, policy_feature_size: int, decoder_feature_size: int) -> None:
         """Create decoder, reward and continuation heads once the feature sizes are known."""
@@ -170,6 +175,16 @@ class WorldModel(nn.Module, abc.ABC):
             ``(post, terms, extra_metrics)`` where ``terms`` maps a metric name (``wm/...``)
             to ``(weight, per-step loss [B, T])``.
         """
+
+    def compile_steps(self, compile_step: Callable[[Callable], Callable]) -> list[str]:
+        """``agent.compile: steps``: have the observe loop run ``compile_step(f)`` (a compiled
+        ``f``) for the function ``f`` one of its steps runs (the loop stays Python); returns the
+        names of what was compiled.
+
+        The step must draw no random numbers itself: its samples' noise is drawn outside it, in
+        the order an eager step would draw it, so compiled and eager runs see the same random
+        stream. A world model without such a step compiles nothing (the default)."""
+        return []
 
     # ----------------------------------------------------------------- shared parts
 
@@ -224,10 +239,11 @@ class WorldModel(nn.Module, abc.ABC):
         """``p(x_t | h^s_t, s_t)`` (continuation) from policy features."""
         return self.cont_head(features)
 
-    def img_step(self, state: State, action: Tensor) -> State:
+    def img_step(self, state: State, action: Tensor, noise: Tensor | None = None) -> State:
         """One imagined step of the task-relevant branch only: ``h^s_t = f(h^s_{t-1}, s_{t-1},
-        a_{t-1})``, ``s_t ~ p(s_t | h^s_t)`` with a straight-through sample (Eq. 3)."""
-        return self.policy_branch.img_step(state, action)
+        a_{t-1})``, ``s_t ~ p(s_t | h^s_t)`` with a straight-through sample (Eq. 3); ``noise``:
+        the sample's ``policy_branch.latent_noise`` (drawn here if None)."""
+        return self.policy_branch.img_step(state, action, noise)
 
     def loss(self, batch: Batch) -> tuple[Tensor, dict[str, Tensor], State]:
         """The world-model loss: ELBO terms (Eq. 4 with Eq. 9-10 KL balancing) plus whatever the

@@ -159,7 +159,8 @@ def _fusable(norm: nn.LayerNorm, x: Tensor) -> bool:
     LayerNorm kernel makes the recomputation cost more than the saved memory traffic).
     """
     return (
-        not torch.is_autocast_enabled(x.device.type)
+        not torch.compiler.is_compiling()  # compiled code: inductor fuses (and recomputes) on its own
+        and not torch.is_autocast_enabled(x.device.type)
         and torch.is_grad_enabled()
         and (x.requires_grad or norm.weight.requires_grad)
         and x.dtype == norm.weight.dtype
@@ -213,6 +214,8 @@ def _gru_fusable(norm: nn.LayerNorm, pre: Tensor, deter: Tensor) -> bool:
     (The plain path there is ATen's mixed-dtype LayerNorm, then the gates in float32: the fused
     function runs exactly those kernels. CUDA autocast runs LayerNorm in float32 instead, so the
     plain modules stay there.)"""
+    if torch.compiler.is_compiling():  # compiled code: inductor fuses (and recomputes) on its own
+        return False
     if not (torch.is_grad_enabled() and (pre.requires_grad or norm.weight.requires_grad or deter.requires_grad)):
         return False
     if pre.dtype == norm.weight.dtype == deter.dtype:

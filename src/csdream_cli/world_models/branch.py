@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .blocks import DenseNormAct, LayerNorm, LayerNormGRUCell, init_normal_fan_avg_, norm_silu, output_linear
-from .distributions import mode_one_hot, straight_through, unimix_probs
+from .distributions import mode_one_hot, one_hot_noise, straight_through, unimix_probs
 from .sequence_grads import linear
 
 State = dict[str, Tensor]
@@ -118,24 +118,33 @@ class LatentBranch(nn.Module):
             x = torch.cat([x, prev_action.to(x.dtype)], -1)
         return self.gru(self.img_in(x), prev_deter)
 
-    def img_step(self, prev: State, prev_action: Tensor | None = None) -> State:
-        """One imagined step: new history, prior logits and a straight-through prior sample."""
+    def latent_noise(self, batch_size: int, device: torch.device | str) -> Tensor:
+        """The uniforms one sample of this branch's latent draws (``[batch_size, stoch, 1]``, see
+        :func:`~.distributions.one_hot_noise`): what a compiled step is handed instead of drawing."""
+        return one_hot_noise((batch_size, self.stoch, self.classes), device)
+
+    def img_step(self, prev: State, prev_action: Tensor | None = None, noise: Tensor | None = None) -> State:
+        """One imagined step: new history, prior logits and a straight-through prior sample
+        (``noise``: its :meth:`latent_noise`, drawn here if None)."""
         if prev_action is not None:
             prev_action = clip_action(prev_action)
         deter = self.history(prev["stoch"], prev["deter"], prev_action)
         logit, probs = self._distribution(self.img_stats, self.img_out(deter))
-        return {"deter": deter, "stoch": straight_through(probs), "logit": logit}
+        return {"deter": deter, "stoch": straight_through(probs, noise), "logit": logit}
 
-    def posterior(self, step_inputs: Tensor, embed_projection: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    def posterior(
+        self, step_inputs: Tensor, embed_projection: Tensor, noise: Tensor | None = None
+    ) -> tuple[Tensor, Tensor, Tensor]:
         """Posterior ``(logit, straight-through sample, hidden features)``.
 
         Args:
             step_inputs: the per-step inputs besides the image (e.g. ``[h^c, h^s, c_t]``).
             embed_projection: :meth:`PosteriorTrunk.project_embed` of the image embedding.
+            noise: the sample's :meth:`latent_noise` (drawn here if None).
         """
         hidden = self.obs_out(step_inputs, embed_projection)
         logit, probs = self._distribution(self.obs_stats, hidden)
-        return logit, straight_through(probs), hidden
+        return logit, straight_through(probs, noise), hidden
 
 
 def reset_where_first(state: State, initial: State, prev_action: Tensor, is_first: Tensor) -> tuple[State, Tensor]:

@@ -19,6 +19,7 @@ and ``no_cd`` (``q(c_t | h^c_t, e_t)``, ``q(s_t | h^s_t, e_t)``, ELBO only; D.3 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Literal
 
 import gymnasium
@@ -124,22 +125,25 @@ class CsRSSMWorldModel(WorldModel):
         s_projection: Tensor,
         is_first: Tensor | None,
         initial: State,
+        c_noise: Tensor | None = None,
+        s_noise: Tensor | None = None,
     ) -> tuple[State, Tensor]:
         """One collider-structure filtering step; returns the posterior and the c-posterior's
         hidden features (the input of q_xi, D.2). ``prev_action`` is clipped already;
-        ``is_first=None`` means no environment starts an episode here."""
+        ``is_first=None`` means no environment starts an episode here; ``c_noise``/``s_noise``:
+        the two samples' :meth:`LatentBranch.latent_noise` (drawn here if None, c first)."""
         if is_first is not None:
             prev, prev_action = reset_where_first(prev, initial, prev_action, is_first)
         h_c = self.c_branch.history(prev["c_stoch"], prev["c_deter"])  # no action (Eq. 3)
         h_s = self.s_branch.history(prev["stoch"], prev["deter"], prev_action)
         if self.collider:
             histories = torch.cat([h_c, h_s], -1)
-            c_logit, c, c_hidden = self.c_branch.posterior(histories, c_projection)  # q(c_t | h^c, h^s, e_t)
+            c_logit, c, c_hidden = self.c_branch.posterior(histories, c_projection, c_noise)  # q(c_t | h^c, h^s, e_t)
             s_inputs = torch.cat([histories, c.flatten(-2)], -1)  # q(s_t | h^c, h^s, c_t, e_t)
         else:
-            c_logit, c, c_hidden = self.c_branch.posterior(h_c, c_projection)  # q(c_t | h^c, e_t)
+            c_logit, c, c_hidden = self.c_branch.posterior(h_c, c_projection, c_noise)  # q(c_t | h^c, e_t)
             s_inputs = h_s  # q(s_t | h^s, e_t)
-        s_logit, s, _ = self.s_branch.posterior(s_inputs, s_projection)
+        s_logit, s, _ = self.s_branch.posterior(s_inputs, s_projection, s_noise)
         post = {
             "deter": h_s,
             "stoch": s,
@@ -149,6 +153,11 @@ class CsRSSMWorldModel(WorldModel):
             "c_logit": c_logit,
         }
         return post, c_hidden
+
+    def compile_steps(self, compile_step: Callable[[Callable], Callable]) -> list[str]:
+        """The observe loop runs ``compile_step(self._filter)``."""
+        self._observe_step = compile_step(self._filter)
+        return ["_filter"]
 
     def observe_with_hidden(
         self, embed: Tensor, action: Tensor, is_first: Tensor, state: State | None = None
@@ -162,9 +171,13 @@ class CsRSSMWorldModel(WorldModel):
         s_projection = time_steps(self.s_branch.obs_out.project_embed(embed))
         actions, firsts = observe_steps(action, is_first)
         posts, hiddens = [], []
+        step = self._observe_step or self._filter
         with SequenceWeightGradients(self.c_branch, self.s_branch):  # one weight-gradient matmul per layer, not T
             for prev_action, c_proj, s_proj, first in zip(actions, c_projection, s_projection, firsts):
-                state, hidden = self._filter(state, prev_action, c_proj, s_proj, first, initial)
+                # the samples' noise, drawn outside a compiled step in the order an eager step draws it
+                c_noise = self.c_branch.latent_noise(batch, c_proj.device)
+                s_noise = self.s_branch.latent_noise(batch, s_proj.device)
+                state, hidden = step(state, prev_action, c_proj, s_proj, first, initial, c_noise, s_noise)
                 posts.append(state)
                 hiddens.append(hidden)
         post = stack_states(posts)

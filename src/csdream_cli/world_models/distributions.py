@@ -53,20 +53,30 @@ def unimix_logits(logits: Tensor, unimix: float) -> Tensor:
     return torch.log(unimix_probs(logits, unimix))
 
 
-def sample_one_hot(probs: Tensor) -> Tensor:
-    """A one-hot sample of each categorical ``probs`` (last axis; no gradient)."""
+def one_hot_noise(probs_shape: tuple[int, ...] | torch.Size, device: torch.device | str) -> Tensor:
+    """The uniforms :func:`sample_one_hot` draws for categoricals of shape ``probs_shape`` (one per
+    categorical, ``[..., 1]``): drawn ahead of a compiled step, they are the numbers an eager step
+    would have drawn at that point of the random stream."""
+    return torch.rand(*probs_shape[:-1], 1, device=device)
+
+
+def sample_one_hot(probs: Tensor, uniform: Tensor | None = None) -> Tensor:
+    """A one-hot sample of each categorical ``probs`` (last axis; no gradient); ``uniform``: the
+    :func:`one_hot_noise` to use (drawn here if None)."""
     with torch.no_grad():
         probs = probs.float()
         # inverse-CDF sampling: one uniform per categorical (much faster on CPU than Gumbel noise)
-        uniform = torch.rand(*probs.shape[:-1], 1, device=probs.device)
+        if uniform is None:
+            uniform = one_hot_noise(probs.shape, probs.device)
         index = (probs.cumsum(-1) < uniform).sum(-1, keepdim=True).clamp_(max=probs.shape[-1] - 1)
         return torch.zeros_like(probs).scatter_(-1, index, 1.0)
 
 
-def straight_through(probs: Tensor) -> Tensor:
+def straight_through(probs: Tensor, uniform: Tensor | None = None) -> Tensor:
     """One-hot sample of ``probs`` with straight-through gradients ``sg(s) + p - sg(p)`` (v1
-    ``OneHotDist.sample``); exactly one-hot when no gradient is being recorded."""
-    sample = sample_one_hot(probs)
+    ``OneHotDist.sample``); exactly one-hot when no gradient is being recorded. ``uniform``: as
+    :func:`sample_one_hot`."""
+    sample = sample_one_hot(probs, uniform)
     if not (probs.requires_grad and torch.is_grad_enabled()):
         return sample
     return sample + probs - probs.detach()

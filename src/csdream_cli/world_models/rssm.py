@@ -8,6 +8,7 @@ continuation heads on ``[h_t, z_t]``; loss = ELBO with KL balancing and free bit
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Literal
 
 import gymnasium
@@ -65,15 +66,27 @@ class RSSMWorldModel(WorldModel):
         return self.branch.initial(batch_size)
 
     def _filter(
-        self, prev: State, prev_action: Tensor, embed_projection: Tensor, is_first: Tensor | None, initial: State
+        self,
+        prev: State,
+        prev_action: Tensor,
+        embed_projection: Tensor,
+        is_first: Tensor | None,
+        initial: State,
+        noise: Tensor | None = None,
     ) -> State:
         """``h_t = f(h_{t-1}, z_{t-1}, a_{t-1})``, ``z_t ~ q(z_t | h_t, e_t)``; ``prev_action`` is
-        clipped already; ``is_first=None`` means no environment starts an episode here."""
+        clipped already; ``is_first=None`` means no environment starts an episode here; ``noise``:
+        the sample's :meth:`LatentBranch.latent_noise` (drawn here if None)."""
         if is_first is not None:
             prev, prev_action = reset_where_first(prev, initial, prev_action, is_first)
         deter = self.branch.history(prev["stoch"], prev["deter"], prev_action)
-        logit, stoch, _ = self.branch.posterior(deter, embed_projection)
+        logit, stoch, _ = self.branch.posterior(deter, embed_projection, noise)
         return {"deter": deter, "stoch": stoch, "logit": logit}
+
+    def compile_steps(self, compile_step: Callable[[Callable], Callable]) -> list[str]:
+        """The observe loop runs ``compile_step(self._filter)``."""
+        self._observe_step = compile_step(self._filter)
+        return ["_filter"]
 
     def observe(
         self, embed: Tensor, action: Tensor, is_first: Tensor, state: State | None = None
@@ -84,9 +97,11 @@ class RSSMWorldModel(WorldModel):
         projection = time_steps(self.branch.obs_out.project_embed(embed))
         actions, firsts = observe_steps(action, is_first)
         posts = []
+        step = self._observe_step or self._filter
         with SequenceWeightGradients(self.branch):  # one weight-gradient matmul per layer, not T
             for prev_action, proj, first in zip(actions, projection, firsts):
-                state = self._filter(state, prev_action, proj, first, initial)
+                noise = self.branch.latent_noise(batch, proj.device)  # drawn outside a compiled step
+                state = step(state, prev_action, proj, first, initial, noise)
                 posts.append(state)
         post = stack_states(posts)
         prior = {"deter": post["deter"], "logit": self.branch.prior_logits(post["deter"])}
