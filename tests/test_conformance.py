@@ -105,9 +105,15 @@ class UnserialisableRunInfo(ToySimulator):
 
 
 class Nondeterministic(ToySimulator):
+    """Each reset starts elsewhere whatever the seed (a counter, not a random draw: two draws
+    could land on the same frame by chance, 1 in 128 here, and let the broken rule pass)."""
+
+    resets = 0
+
     def reset(self, *, seed=None, options=None):
         obs, info = super().reset(seed=seed)
-        self._x = float(np.random.default_rng().integers(1000))
+        Nondeterministic.resets += 1
+        self._x = float(Nondeterministic.resets)
         return self._obs(), {"true_state": np.array([self._x], np.float32)}
 
 

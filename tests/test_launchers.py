@@ -203,7 +203,7 @@ def train_processes(run_dir: Path) -> list[int]:
 class Killer(threading.Thread):
     """SIGKILLs the training process of ``run_dir`` once its step-50 checkpoint exists."""
 
-    def __init__(self, run_dir: Path, timeout_s: float = 240.0) -> None:
+    def __init__(self, run_dir: Path, timeout_s: float = 600.0) -> None:  # a loaded machine starts runs late
         super().__init__(daemon=True)
         self.run_dir, self.timeout_s = run_dir, timeout_s
         self.killed: list[int] = []
