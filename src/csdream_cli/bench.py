@@ -232,7 +232,7 @@ def run_benchmark(
             agent.train_step(batch)
             captures += 1
         log(f"  captured the train step as a CUDA graph after {captures} steps")
-    timed_cpu: list[tuple[float, float] | None] = []
+    timed_cpu: list[float | None] = []  # cores other processes used, per timed step
     for i in range(warmup + iters):
         if i >= warmup:  # the hardware limit measured next to each step: both see the same machine load
             matmul_rates.append(matmul_gflops(precision, torch_device, iters=4))

@@ -10,7 +10,7 @@ Two modes:
   into a few C++ loops. The steps draw no random numbers (their noise is drawn outside, in the
   eager order), so a compiled run sees the random stream of an eager one. Measured on the 2-core
   Xeon (``csdream bench --preset quickstart --threads 1``): see the README's Performance table.
-  Compiling takes about a minute the first time on a machine, seconds once inductor's cache
+  Compiling takes 1-3 minutes the first time on a machine, seconds once inductor's cache
   (``/tmp/torchinductor_$USER``) holds the kernels.
 * ``modules`` (:func:`compile_networks`): the networks the loops call, in place.
   Measured on the 2-core CPU this project targets (``csdream bench --preset walker_run_clean
