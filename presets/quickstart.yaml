@@ -1,8 +1,14 @@
 # The README's first command: CsDreamer learns the embedded reach2d task (a point agent steered to a
-# visible random target) behind the embedded synthetic video distractor, in minutes on 2 CPU cores,
+# visible target in the arena's centre) behind the embedded synthetic video distractor, in minutes on 2 CPU cores,
 # offline. Not a paper setting (for those: walker_run_gb and friends). Why these choices
 # (docs/learning.md, section 3):
 #  - reach2d, not a DMC task: no DMC task is learned from pixels in minutes on 2 cores;
+#  - the target in the centre (simulator.target: center): with a random target per episode the reward
+#    depends on two positions and ~2,000 updates were not enough on 2 of 3 seeds; with the centre
+#    target every one of 5 seeds was at 69-83 after 4K env steps against a random policy's 49-55
+#    (docs/learning.md, section 3);
+#  - 4,000 env steps (1,750 updates): ~13 minutes on a fresh 2-core machine; 5K gains a few points
+#    (81-87) for 3 more minutes;
 #  - 16x16 frames and a large agent disc (simulator default): with a small disc the world model
 #    reconstructs the background and never represents the agent;
 #  - 3 moving shapes over the synthetic texture (its default is 6);
@@ -16,6 +22,7 @@ simulator:
   name: reach2d
   image_size: 16
   episode_length: 100
+  target: center
   distractor:
     name: synthetic
     num_shapes: 3
@@ -41,7 +48,7 @@ agent:
   critic_lr: 1.0e-4
   compile: steps            # small networks: ~1.7x faster updates; ~1-2 min of compiling the first time
 train:
-  steps: 5000
+  steps: 4000
   batch_size: 16
   batch_length: 16
   train_ratio: 128          # 0.5 updates per agent step

@@ -18,9 +18,11 @@ official DreamerV3 is still below a random policy on Cartpole Balance after 16K 
 The distractor moves independently of the agent (it is task-irrelevant by construction, the
 situation CsDreamer's c-branch is for), and the true state is ``[agent x, agent y, target x,
 target y]`` (``info["true_state"]``), so ``csdream probe`` can ask which latent encodes the agent.
-A uniform random policy scores about ``0.42 * episode_length`` and heading straight for the target
-about ``0.98 * episode_length`` with the defaults (the trainer measures the random policy on the
-same simulator and prints it next to every evaluation).
+A uniform random policy scores about ``0.45 * episode_length`` (``target: center``: ``0.5``) and
+stepping straight onto the target about ``0.99 * episode_length`` with the defaults (the trainer
+measures the random policy on the same simulator and prints it next to every evaluation). The
+quickstart uses ``target: center``: with a random target the reward depends on two positions and
+the tiny world model had not learned it after ~2,000 updates on 2 of 3 seeds (docs/learning.md).
 """
 
 from __future__ import annotations
