@@ -8,6 +8,8 @@ simulator:
     name: kinetics
     path: null
     grayscale: true
+    select: "A*"                  # the paper's main GB setting (Appendix E.4): the 16 'A' videos of TIA
+    max_videos: 16
     compositor: color_threshold   # DBC's (B > G) & (B > R) mask, to match the GB numbers of DBC/TIA
     playback: continuous          # DBC: one 1000-frame buffer playing across episodes
     total_frames: 1000

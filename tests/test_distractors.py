@@ -313,3 +313,44 @@ def test_noise_is_new_every_step_and_the_same_for_the_same_seed():
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a[0], a[1])
     assert build_noise(NoiseConfig(), size=SIZE, split="train").run_info["synthetic"] is True
+
+
+# --------------------------------------------------------------------------- the paper's GB selection
+
+
+def test_select_keeps_the_videos_whose_file_name_matches_case_sensitively_before_the_split(video_folder):
+    write_mp4(constant_frames((9, 9, 9), 6), video_folder / "sub" / "A_upper.mp4")
+    write_mp4(constant_frames((9, 9, 9), 6), video_folder / "ab_second.mp4")
+    source = build_kinetics(KineticsConfig(path=str(video_folder), select="a*", split_ratio=0.5), size=SIZE,
+                            split="eval")
+    info = source.run_info
+    # 'a*' matches a_red and ab_second (the file name, not the folder 'sub'), not A_upper; then 1:1
+    assert info["select"] == "a*" and info["train_videos"] == 1 and info["videos"] == ["ab_second.mp4"]
+    assert info["video_bytes"] == {"ab_second.mp4": (video_folder / "ab_second.mp4").stat().st_size}
+    json.dumps(info)
+
+
+def test_max_videos_after_select_uses_the_first_names_and_says_when_there_are_fewer(video_folder):
+    write_mp4(constant_frames((9, 9, 9), 6), video_folder / "A_one.mp4")
+    write_mp4(constant_frames((9, 9, 9), 6), video_folder / "A_two.mp4")
+    params = KineticsConfig(path=str(video_folder), select="A*", max_videos=16)
+    with pytest.warns(RuntimeWarning, match="max_videos is 16, but the train split has only 2 video"):
+        source = build_kinetics(params, size=SIZE, split="train")
+    assert source.run_info["videos"] == ["A_one.mp4", "A_two.mp4"]
+    first = build_kinetics(params.model_copy(update={"max_videos": 1}), size=SIZE, split="train")
+    assert first.run_info["videos"] == ["A_one.mp4"]
+
+
+def test_a_select_pattern_that_matches_nothing_is_one_config_error_naming_it(video_folder):
+    with pytest.raises(ConfigError, match=r"matches simulator.distractor.select 'A\*' \(4 video files there"):
+        build_kinetics(KineticsConfig(path=str(video_folder), select="A*"), size=SIZE, split="train")
+
+
+def test_the_gb_presets_use_the_papers_16_a_videos_and_the_split_presets_every_video_80_20():
+    from csdream_cli.config import load_config
+
+    for task in ("walker_run", "cheetah_run", "finger_spin", "hopper_hop"):
+        main = load_config(f"{task}_gb").distractor.params
+        assert (main.select, main.max_videos, main.split_ratio) == ("A*", 16, None)
+        split = load_config(f"{task}_gb_split").distractor.params
+        assert (split.select, split.max_videos, split.split_ratio) == (None, None, 0.8)
