@@ -263,6 +263,11 @@ MATRIX: dict[str, dict[str, Case | NA | list[Case]]] = {
                              "unknown plugin kind 'simulators' (did you mean 'simulator'?)"),
         "nonsense": Case(lambda here: ["plugins", "list", "--kind", ""], "unknown plugin kind ''"),
     },
+    "doctor": {
+        **{cls: NA("reads and writes no file of the user (it renders in a child process and prints)") for cls in CLASSES[:5]},
+        "option_range": Case(lambda here: ["doctor", "--render-backend", "egl"], "no such option: --render-backend"),
+        "nonsense": Case(lambda here: ["doctor", "extra"], "got unexpected extra argument(s) (extra)"),
+    },
     "presets list": {
         **{cls: NA("reads only the shipped presets and writes nothing") for cls in CLASSES[:5]},
         "option_range": Case(lambda here: ["presets", "list", "--kind", "x"], "no such option: --kind"),

@@ -13,6 +13,7 @@ from .plugins import plugins_app
 from .presets import presets_app
 from .ablate import ablate
 from .bench import bench
+from .doctor import doctor
 from .evaluate import evaluate
 from .probe import probe
 from .simulate import simulate
@@ -54,6 +55,7 @@ app.command("probe")(probe)
 app.command("visualize")(visualize)
 app.command("ablate")(ablate)
 app.command("bench")(bench)
+app.command("doctor")(doctor)
 
 
 def main() -> None:
