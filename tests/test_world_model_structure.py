@@ -179,22 +179,37 @@ def test_decoder_features_can_zero_either_branch():
     assert wm.decode(full).shape == (B, *OBS)
 
 
-def test_mi_gradient_through_q_xi_reaches_only_xi():
-    """L_MI = KL[q_phi(s | c, h, o) || q_xi(s | sg(h^c, h^s, e))] (Eq. 5, D.2)."""
-    wm = make_cs()
+@pytest.mark.parametrize("estimator", ["c_hidden", "own_trunk"])
+def test_mi_gradient_through_q_xi_reaches_only_xi(estimator):
+    """L_MI = KL[q_phi(s | c, h, o) || q_xi(s | sg(h^c, h^s, e))] (Eq. 5, D.2), for both readings of D.2."""
+    wm = make_cs(mi_estimator=estimator)
     batch = make_batch()
-    post, _, hidden = wm.observe_with_hidden(wm.encode(batch["image"]), batch["action"], batch["is_first"])
+    embed = wm.encode(batch["image"])
+    post, _, hidden = wm.observe_with_hidden(embed, batch["action"], batch["is_first"])
+    q_input = wm.variational_input(post, hidden, embed)
+    cfg = wm.config
+    assert q_input.shape[-1] == (cfg.c_hidden if estimator == "c_hidden" else cfg.c_deter + cfg.s_deter + wm.embed_size)
     # the q_xi side alone (q_phi held fixed)
-    categorical_kl(post["logit"].detach(), wm.variational_logits(hidden)).mean().backward()
+    categorical_kl(post["logit"].detach(), wm.variational_logits(q_input)).mean().backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in wm.variational_estimator.parameters())
     reached = [n for n, p in wm.named_parameters() if p.grad is not None and not n.startswith("variational_estimator")]
     assert reached == []
     # the full bound also trains phi through q_phi(s | ...) -- including the encoder and GRUs
     wm.zero_grad(set_to_none=True)
-    wm.mi_upper_bound(post["logit"], hidden).mean().backward()
+    wm.mi_upper_bound(post["logit"], q_input).mean().backward()
     assert wm.s_branch.obs_stats.weight.grad.abs().sum() > 0
     assert wm.encoder.convs[0].weight.grad.abs().sum() > 0
-    assert wm.variational_estimator.weight.grad.abs().sum() > 0
+    assert all(p.grad.abs().sum() > 0 for p in wm.variational_estimator.parameters())
+
+
+def test_q_xi_with_its_own_trunk_has_its_own_hidden_layer_and_the_default_reads_the_c_posterior():
+    shared, own = make_cs(), make_cs(mi_estimator="own_trunk")
+    assert isinstance(shared.variational_estimator, torch.nn.Linear)
+    cfg = own.config
+    extra = count(own) - count(shared)
+    assert extra == (cfg.c_deter + cfg.s_deter + own.embed_size) * cfg.c_hidden + 2 * cfg.c_hidden  # Linear + LayerNorm
+    loss, metrics, _ = own.loss(make_batch())
+    assert metrics["wm/mi_upper_bound"] > 0 and torch.isfinite(loss)
 
 
 @pytest.mark.parametrize(("variant", "lam"), [("csdreamer", 0.0), ("no_mi", 1.0), ("no_cd", 1.0)])

@@ -13,6 +13,14 @@ Two :class:`~csdream_cli.world_models.branch.LatentBranch` es (Eq. 3):
   conditional-MI upper bound ``L_MI = KL[q_phi(s_t | c_t, h^c, h^s, o_t) || q_xi(s_t |
   sg(h^c, h^s, e_t))]`` (Eq. 5).
 
+q_xi (D.2: "we utilize the part network of c_t to get the embedding of (h^c_t, h^s_t, o_t), and we use
+the embedding to get the variational approximate distribution after a linear layer") can be read
+two ways, both offered by ``mi_estimator``: ``c_hidden`` (the default) is one linear layer on the
+*detached output* of the c-posterior's hidden layer, so xi is that linear layer and q_xi shares the
+c-posterior's features; ``own_trunk`` gives q_xi its own copy of that network (Linear + LayerNorm +
+SiLU, ``c_hidden`` units) on ``sg(h^c_t, h^s_t, e_t)`` before the linear layer, so xi learns its
+own features. In both, the inputs are detached: L_MI reaches phi only through q_phi.
+
 Variants: ``csdreamer`` (all of the above), ``no_mi`` (no ``L_MI`` and no ``q_xi``; D.3 "w/o MI")
 and ``no_cd`` (``q(c_t | h^c_t, e_t)``, ``q(s_t | h^s_t, e_t)``, ELBO only; D.3 "w/o CD").
 """
@@ -29,7 +37,7 @@ from torch import Tensor, nn
 
 from ..registry import Plugin
 from .base import Batch, WorldModel, WorldModelConfig
-from .blocks import output_linear, to_compute_dtype
+from .blocks import DenseNormAct, output_linear, to_compute_dtype
 from .branch import (
     LatentBranch, State, clip_action, expand_state, observe_steps, reset_where_first, stack_states, time_steps,
 )
@@ -62,6 +70,11 @@ class CsRSSMConfig(WorldModelConfig):
     beta_rep_c: float = Field(0.1, ge=0.0, description="weight of L^c_rep (Eq. 9)")
     lambda_mi: float = Field(
         1.0, ge=0.0, description="weight lambda of L_MI (Eq. 6; Hopper Hop+GB 10, CARLA/Atari 0.2); 0 = no q_xi"
+    )
+    mi_estimator: Literal["c_hidden", "own_trunk"] = Field(
+        "c_hidden",
+        description="q_xi (D.2): c_hidden: a linear layer on the detached c-posterior hidden features | "
+        "own_trunk: its own Linear+LayerNorm+SiLU layer on sg(h^c, h^s, e_t), then the linear layer",
     )
 
 
@@ -100,10 +113,15 @@ class CsRSSMWorldModel(WorldModel):
         )
         #: lambda of Eq. 6 actually applied (0 for ``no_mi`` and ``no_cd``).
         self.mi_weight = cfg.lambda_mi if cfg.variant == "csdreamer" else 0.0
-        #: q_xi (D.2): one linear layer on the detached c-posterior hidden features; absent at lambda 0.
-        self.variational_estimator: nn.Linear | None = (
-            output_linear(cfg.c_hidden, cfg.s_stoch * cfg.s_classes, 1.0) if self.mi_weight > 0 else None
-        )
+        #: q_xi (D.2, ``mi_estimator``): a linear layer on the detached c-posterior hidden features, or
+        #: its own hidden layer on sg(h^c, h^s, e_t) and then the linear layer; absent at lambda 0.
+        self.variational_estimator: nn.Module | None = None
+        if self.mi_weight > 0:
+            head = output_linear(cfg.c_hidden, cfg.s_stoch * cfg.s_classes, 1.0)
+            self.variational_estimator = (
+                head if cfg.mi_estimator == "c_hidden"
+                else nn.Sequential(DenseNormAct(histories + self.embed_size, cfg.c_hidden), head)
+            )
         self._build_heads(self.s_branch.feature_size, self.s_branch.feature_size + self.c_branch.feature_size)
 
     @property
@@ -227,16 +245,24 @@ class CsRSSMWorldModel(WorldModel):
 
     # ------------------------------------------------------------------ losses
 
-    def variational_logits(self, c_hidden: Tensor) -> Tensor:
-        """q_xi(s_t | sg(h^c_t, h^s_t, e_t)) logits (Eq. 5, D.2): the c-posterior network's hidden
-        features of ``(h^c, h^s, e_t)``, detached, through one linear layer of q_xi, unimixed."""
+    def variational_input(self, post: State, c_hidden: Tensor, embed: Tensor) -> Tensor:
+        """What q_xi reads (``mi_estimator``): the c-posterior hidden features of ``(h^c_t, h^s_t,
+        e_t)`` (``c_hidden``), or ``(h^c_t, h^s_t, e_t)`` themselves (``own_trunk``); detached in
+        :meth:`variational_logits`."""
+        if self.config.mi_estimator == "c_hidden":
+            return c_hidden
+        return torch.cat([post["c_deter"], post["deter"], to_compute_dtype(embed)], -1)
+
+    def variational_logits(self, q_input: Tensor) -> Tensor:
+        """q_xi(s_t | sg(h^c_t, h^s_t, e_t)) logits (Eq. 5, D.2): :meth:`variational_input`, detached,
+        through q_xi (a linear layer, or its own hidden layer and a linear layer), unimixed."""
         assert self.variational_estimator is not None, "q_xi exists only for csdreamer with lambda_mi > 0"
-        logit = self.variational_estimator(c_hidden.detach())
+        logit = self.variational_estimator(q_input.detach())
         return unimix_logits(
-            logit.reshape(*c_hidden.shape[:-1], self.config.s_stoch, self.config.s_classes), self.config.unimix
+            logit.reshape(*q_input.shape[:-1], self.config.s_stoch, self.config.s_classes), self.config.unimix
         )
 
-    def mi_upper_bound(self, s_logit: Tensor, c_hidden: Tensor) -> Tensor:
+    def mi_upper_bound(self, s_logit: Tensor, q_input: Tensor) -> Tensor:
         """L_MI per time step, ``KL[q_phi(s_t | c_t, h^c, h^s, o_t) || q_xi(s_t | sg(h^c, h^s, e_t))]``
         summed over the latents (Eq. 5).
 
@@ -248,7 +274,7 @@ class CsRSSMWorldModel(WorldModel):
         c-posterior; it reaches phi only through q_phi(s | ...). xi is optimised by the world
         model's optimiser.
         """
-        return categorical_kl(s_logit, self.variational_logits(c_hidden))
+        return categorical_kl(s_logit, self.variational_logits(q_input))
 
     def latent_losses(
         self, embed: Tensor, batch: Batch
@@ -265,7 +291,8 @@ class CsRSSMWorldModel(WorldModel):
             "wm/kl_rep_c": (cfg.beta_rep_c, rep_c),
         }
         if self.variational_estimator is not None:
-            terms["wm/mi_upper_bound"] = (self.mi_weight, self.mi_upper_bound(post["logit"], c_hidden))
+            q_input = self.variational_input(post, c_hidden, embed)
+            terms["wm/mi_upper_bound"] = (self.mi_weight, self.mi_upper_bound(post["logit"], q_input))
         with torch.no_grad():
             metrics = {
                 "wm/prior_entropy": categorical_entropy(prior["logit"]).mean(),
