@@ -37,6 +37,8 @@ EXTRAS: tuple[tuple[str, str, str, str], ...] = (
     ("rliable", "rliable", "IQM and probability of improvement in ablate --report", "pip install 'csdream[stats]'"),
     ("ray", "ray", "ablate --launcher ray", "pip install 'csdream[ray]'"),
     ("submitit", "submitit", "ablate --launcher slurm", "pip install 'csdream[slurm]'"),
+    ("wandb", "wandb", "train.loggers: wandb", "pip install 'csdream[wandb]'"),
+    ("mlflow", "mlflow-skinny", "train.loggers: mlflow", "pip install 'csdream[mlflow]'"),
     ("pybullet", "pybullet", "PyBullet presets (csdream-pybullet)", "pip install 'csdream[pybullet]'"),
     ("ale_py", "ale-py", "Atari presets (csdream-atari)", "pip install 'csdream[atari]'"),
 )

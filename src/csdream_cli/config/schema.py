@@ -52,6 +52,26 @@ class TrainConfig(PluginConfig):
     max_bad_updates: int = Field(
         10, ge=1, description="consecutive non-finite updates after which training stops"
     )
+    loggers: list[Literal["jsonl", "tensorboard", "wandb", "mlflow"]] = Field(
+        ["jsonl", "tensorboard"],
+        description="where metrics go: jsonl (metrics.jsonl, always: resume and the reports read it), tensorboard "
+        "(tb/), wandb (Weights & Biases, extra [wandb]), mlflow (extra [mlflow])",
+    )
+    tracker_project: str = Field(
+        "csdream", min_length=1, description="wandb project and mlflow experiment of the run"
+    )
+    wandb_mode: Literal["offline", "online"] = Field(
+        "offline", description="wandb: offline (files under the run's wandb/, `wandb sync` later) | online"
+    )
+
+    @field_validator("loggers")
+    @classmethod
+    def _loggers_keep_jsonl(cls, value: list[str]) -> list[str]:
+        if "jsonl" not in value:
+            raise ValueError("must include jsonl: resuming and csdream ablate --report read metrics.jsonl")
+        if len(set(value)) != len(value):
+            raise ValueError(f"names a logger twice: {value}")
+        return value
 
 
 _DEVICE = re.compile(r"^(auto|cpu|cuda(:\d+)?|mps)$")

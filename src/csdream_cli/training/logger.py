@@ -1,4 +1,5 @@
-"""Metrics to ``metrics.jsonl`` (one JSON object per logged step) and to TensorBoard.
+"""Metrics to ``metrics.jsonl`` (one JSON object per logged step), to TensorBoard, and to the
+trackers of ``train.loggers`` (:mod:`.trackers`).
 
 Lines are appended and flushed one at a time, so a kill can at worst tear the last line; reopening
 the file drops it (atomically). Steps only increase: a step not beyond the last logged one is
@@ -57,8 +58,10 @@ def _clean(value: Any) -> Any:
 class MetricsLogger:
     """Append-only JSONL log plus TensorBoard scalars. Steps only ever increase."""
 
-    def __init__(self, metrics_path: Path, tensorboard_dir: Path | None = None) -> None:
+    def __init__(self, metrics_path: Path, tensorboard_dir: Path | None = None, trackers: list | None = None) -> None:
         self.path = Path(metrics_path)
+        #: wandb / mlflow (:mod:`.trackers`): each gets the numbers of every row written here
+        self.trackers = list(trackers or [])
         self.last_step = repair_metrics(self.path)
         self._file = open_append(self.path)  # never through a symlink planted in its place
         self._writer = None
@@ -80,8 +83,16 @@ class MetricsLogger:
                 if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
                     self._writer.add_scalar(key, value, step)
             self._writer.flush()
+        if self.trackers:
+            from .trackers import numbers
+
+            scalars = numbers(values)
+            for tracker in self.trackers:
+                tracker.log(int(step), scalars)
 
     def close(self) -> None:
         self._file.close()
         if self._writer is not None:
             self._writer.close()
+        for tracker in self.trackers:
+            tracker.close()

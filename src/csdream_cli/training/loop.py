@@ -50,6 +50,7 @@ from .checkpoint import save_checkpoint
 from .device import batch_to_device
 from .evaluate import action_dim, random_action, random_rollout, return_summary, rollout, to_env_action
 from .logger import MetricsLogger, last_logged_step
+from .trackers import check_trackers, open_trackers
 from .progress import progress_bar, stats_line
 from .replay import Replay
 
@@ -118,6 +119,7 @@ class Trainer:
         self.cfg, self.run, self.device = cfg, run, device
         self.console = console or Console()
         self.train_cfg = cfg.train
+        check_trackers(cfg.train.loggers)  # a missing wandb/mlflow extra, before anything is built
         random.seed(cfg.seed)
         if cfg.train.threads:
             torch.set_num_threads(cfg.train.threads)
@@ -387,7 +389,9 @@ class Trainer:
         try:
             self.resume()
             self.run.clean_temporaries()
-            logger = MetricsLogger(self.run.inside(METRICS), self.run.inside("tb"))
+            trackers = open_trackers(tc.loggers, self.run.path, self.cfg.raw, tc.tracker_project, tc.wandb_mode)
+            logger = MetricsLogger(self.run.inside(METRICS),
+                                   self.run.inside("tb") if "tensorboard" in tc.loggers else None, trackers)
         except BaseException:
             self.close()
             raise
