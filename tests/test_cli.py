@@ -39,7 +39,9 @@ def test_presets_show_for_a_plugin_preset_still_shows_its_settings(cli):
     result = cli("presets", "show", "carla", "--plain")
     assert result.exit_code == 0
     assert yaml.safe_load(result.stdout)["world_model"]["lambda_mi"] == 0.2
-    assert "not validated" in result.stderr and "csdream-" in result.stderr or "plugin" in result.stderr
+    note = " ".join(result.stderr.split())  # the console wraps long lines
+    assert "not validated" in note and "unknown simulator 'carla'" in note
+    assert "provided by a CARLA simulator plugin" in note
 
 
 @pytest.mark.parametrize(
