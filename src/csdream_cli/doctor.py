@@ -103,21 +103,14 @@ def check_cuda() -> Check:
 
 
 def check_compiler() -> Check:
-    import torch
+    from .agent.compile import compiler_candidates, find_compiler
 
-    from .agent.compile import check_compiler as needs_compiler
-    from .errors import ConfigError
-
-    try:
-        needs_compiler("steps", torch.device("cpu"))
-    except ConfigError as exc:
-        return Check("c++ compiler", "fail", str(exc).split(":", 1)[0] + ": none found",
+    found = find_compiler()
+    if found is None:
+        return Check("c++ compiler", "fail", f"none of {', '.join(compiler_candidates())} found",
                      "install g++ (apt-get install g++; scripts/install.sh does), or train with --set agent.compile=off",
                      "default preset")
-    from shutil import which
-
-    found = os.environ.get("CXX") or next(c for c in ("g++", "c++", "clang++") if which(c))
-    return Check("c++ compiler", "ok", f"{which(found) or found} (agent.compile: steps builds its kernels with it)",
+    return Check("c++ compiler", "ok", f"{found} (agent.compile: steps builds its kernels with it)",
                  needed_for="default preset")
 
 

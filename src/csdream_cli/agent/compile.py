@@ -55,14 +55,24 @@ def _raise_recompile_limit() -> None:
 STEP_BACKEND = "inductor"
 
 
+def compiler_candidates() -> list[str]:
+    """The C++ compilers inductor would use: ``$CXX``, else g++, c++ or clang++."""
+    return [os.environ["CXX"]] if os.environ.get("CXX") else ["g++", "c++", "clang++"]
+
+
+def find_compiler() -> str | None:
+    """The path of the first of :func:`compiler_candidates` on ``PATH``, or None."""
+    return next((path for path in map(shutil.which, compiler_candidates()) if path), None)
+
+
 def check_compiler(mode: str, device: torch.device) -> None:
     """``agent.compile`` on a CPU needs a C++ compiler: inductor writes C++ kernels and builds them
     (``$CXX``, else g++, c++ or clang++). Raise one clear :class:`ConfigError` where none is found,
     before the first update would fail deep inside ``torch.compile``."""
     if mode == "off" or device.type != "cpu":
         return
-    candidates = [os.environ["CXX"]] if os.environ.get("CXX") else ["g++", "c++", "clang++"]
-    if not any(shutil.which(c) for c in candidates):
+    if find_compiler() is None:
+        candidates = compiler_candidates()
         raise ConfigError(
             f"agent.compile: {mode} needs a C++ compiler on a CPU ({' or '.join(candidates)} not found): "
             "install g++ (scripts/install.sh does) or set agent.compile=off"

@@ -27,7 +27,7 @@ import yaml
 
 from .. import registry
 from ..config.variants import HAS_LAMBDA, apply_variant
-from ..config import load_config, resolve_dict
+from ..config import flatten_dotted, load_config, resolve_dict
 from ..config.base import PluginConfig
 from ..config.loader import parse_override, read_yaml
 from ..config.schema import TrainConfig
@@ -318,24 +318,14 @@ def validate_plan(plan: SweepPlan, loader: ConfigLoader | None = None) -> dict[s
     return configs
 
 
-def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in data.items():
-        if isinstance(value, dict):
-            out.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
-
-
 def check_existing_runs(plan: SweepPlan, configs: dict[str, LoadedConfig]) -> None:
     """Refuse to resume a run folder trained with other settings (only ``train.*``/``device`` may
     change on resume, as ``csdream train`` enforces): fail before launching, not in a log."""
     for run in plan.runs:
         if not RunDir.is_run(run.dir):
             continue
-        saved = _flatten(RunDir(run.dir).config_dict())
-        wanted = _flatten(configs[run.name].raw)
+        saved = flatten_dotted(RunDir(run.dir).config_dict())
+        wanted = flatten_dotted(configs[run.name].raw)
         for key in sorted(set(saved) | set(wanted)):
             if key.startswith(("train.", "device", "description")) or saved.get(key) == wanted.get(key):
                 continue

@@ -10,7 +10,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from ..config import ResolvedConfig, load_config, resolve_dict, validate
+from ..config import ResolvedConfig, flatten_dotted, load_config, resolve_dict, validate
 from ..config.loader import apply_overrides
 from ..errors import CsdreamError, RunDirError
 from ..rundir import RunDir
@@ -18,20 +18,9 @@ from ..training.progress import eval_text
 from .common import PRESET_HELP, console, handle_errors, set_option
 
 
-def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in data.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict):
-            out.update(_flatten(value, name + "."))
-        else:
-            out[name] = value
-    return out
-
-
 def config_changes(old: dict[str, Any], new: dict[str, Any]) -> dict[str, tuple[Any, Any]]:
     """Dotted keys whose values differ between two resolved configs."""
-    a, b = _flatten(old), _flatten(new)
+    a, b = flatten_dotted(old), flatten_dotted(new)
     return {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)}
 
 

@@ -1,7 +1,7 @@
 """Configuration: typed schemas, presets, ``extends`` and ``--set`` overrides."""
 
 from .base import PluginConfig
-from .loader import ResolvedConfig, Section, load_config, resolve_dict, validate
+from .loader import ResolvedConfig, Section, flatten_dotted, load_config, resolve_dict, validate
 from .presets import find_preset, preset_names, presets_dir
 from .schema import RunConfig, TrainConfig
 
@@ -12,6 +12,7 @@ __all__ = [
     "Section",
     "TrainConfig",
     "find_preset",
+    "flatten_dotted",
     "load_config",
     "preset_names",
     "presets_dir",

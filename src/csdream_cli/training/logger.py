@@ -78,17 +78,14 @@ class MetricsLogger:
         self._file.write(json.dumps(row) + "\n")
         self._file.flush()
         self.last_step = step
+        scalars = {k: float(v) for k, v in values.items()
+                   if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)}
         if self._writer is not None:
-            for key, value in values.items():
-                if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
-                    self._writer.add_scalar(key, value, step)
+            for key, value in scalars.items():
+                self._writer.add_scalar(key, value, step)
             self._writer.flush()
-        if self.trackers:
-            from .trackers import numbers
-
-            scalars = numbers(values)
-            for tracker in self.trackers:
-                tracker.log(int(step), scalars)
+        for tracker in self.trackers:
+            tracker.log(int(step), scalars)
 
     def close(self) -> None:
         self._file.close()

@@ -2,7 +2,7 @@
 
 ``train.loggers`` names them; each lives in an extra (``pip install 'csdream[wandb]'``,
 ``'csdream[mlflow]'``), and a missing one is one :class:`ConfigError` line before training starts.
-They receive exactly the rows written to ``metrics.jsonl`` (numbers only), at the same env steps.
+They receive exactly the rows written to ``metrics.jsonl`` (the finite numbers, as TensorBoard), at the same env steps.
 A resumed run continues the same tracker run: its ids are kept in the run folder's
 ``trackers.json``.
 
@@ -18,14 +18,15 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import math
 import os
+import time
 import uuid
 from pathlib import Path
 from typing import Any, Protocol
 
+from ..config import flatten_dotted
 from ..errors import ConfigError
-from ..rundir import atomic_write_text
+from ..rundir import atomic_write_json
 
 #: logger name -> (module to import, the extra that installs it)
 TRACKER_PACKAGES: dict[str, tuple[str, str]] = {"wandb": ("wandb", "wandb"), "mlflow": ("mlflow", "mlflow")}
@@ -50,23 +51,6 @@ def check_trackers(loggers: list[str]) -> None:
                 )
 
 
-def numbers(values: dict[str, Any]) -> dict[str, float]:
-    """The finite numeric values of a metrics row (trackers take no strings)."""
-    return {k: float(v) for k, v in values.items()
-            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)}
-
-
-def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in data.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict):
-            out.update(_flatten(value, f"{name}."))
-        else:
-            out[name] = value
-    return out
-
-
 class _Ids:
     """``trackers.json`` in the run folder: the tracker run ids a resumed run continues."""
 
@@ -77,7 +61,7 @@ class _Ids:
     def remember(self, name: str, run_id: str) -> None:
         if self.ids.get(name) != run_id:
             self.ids[name] = run_id
-            atomic_write_text(self.path, json.dumps(self.ids, indent=2) + "\n")
+            atomic_write_json(self.path, self.ids)
 
 
 class WandbTracker:
@@ -109,7 +93,7 @@ class MlflowTracker:
             experiment_id = found.experiment_id if found else self._client.create_experiment(experiment)
             run = self._client.create_run(experiment_id, run_name=Path(run_dir).name)
             run_id = run.info.run_id
-            params = {k: str(v)[:500] for k, v in _flatten(config).items()}  # mlflow's value limit
+            params = {k: str(v)[:500] for k, v in flatten_dotted(config).items()}  # mlflow's value limit
             items = [Param(k, v) for k, v in params.items()]
             for start in range(0, len(items), 100):  # mlflow takes at most 100 params per batch
                 self._client.log_batch(run_id, params=items[start:start + 100])
@@ -119,8 +103,6 @@ class MlflowTracker:
         self._run_id = run_id
 
     def log(self, step: int, values: dict[str, float]) -> None:
-        import time
-
         from mlflow.entities import Metric
 
         now = int(time.time() * 1000)
