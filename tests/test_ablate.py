@@ -326,6 +326,22 @@ def test_a_run_trained_with_other_settings_is_refused_before_launching(tmp_path,
     assert recorder.launched == []
 
 
+def test_a_run_saved_before_a_config_key_existed_resumes_as_if_it_had_the_default(tmp_path):
+    # a run made by an older csdream lacks keys added to the schema since (here mi_estimator):
+    # it compares as the key's default, so the sweep resumes it; a real difference is still refused
+    out = tmp_path / "sw"
+    plan = sweep.plan_sweep("quickstart", out, variants=["csdreamer"], lambdas=[1.0], seeds=[0], steps=500)
+    configs = sweep.validate_plan(plan)
+    old = dict(configs["csdreamer-lambda1-seed0"].raw)
+    old["world_model"] = {k: v for k, v in old["world_model"].items() if k != "mi_estimator"}
+    write_run(out / "csdreamer-lambda1-seed0", [], "stopped", 10, yaml.safe_dump(old, sort_keys=False))
+    sweep.check_existing_runs(plan, configs)
+    old["world_model"]["lambda_mi"] = 5.0
+    write_run(out / "csdreamer-lambda1-seed0", [], "stopped", 10, yaml.safe_dump(old, sort_keys=False))
+    with pytest.raises(RunDirError, match="world_model.lambda_mi=5.0, this sweep asks for 1.0"):
+        sweep.check_existing_runs(plan, configs)
+
+
 FAKE_TRAIN = textwrap.dedent("""
     import argparse, json, pathlib, shutil, sys
     p = argparse.ArgumentParser()

@@ -207,6 +207,23 @@ def test_an_old_run_saved_with_fp32_resumes_under_the_auto_default(tmp_path):
     assert resuming and path == tmp_path / "run" and cfg.agent.precision == "auto"
 
 
+def test_a_run_saved_before_a_config_key_existed_resumes_and_a_real_change_is_still_refused(tmp_path):
+    import yaml
+
+    from csdream_cli.cli.train import resolve_run
+    from csdream_cli.config import load_config
+    from csdream_cli.errors import RunDirError
+    from csdream_cli.rundir import RunDir
+
+    old = load_config(TINY).raw
+    del old["world_model"]["mi_estimator"]  # what runs saved before the key existed hold
+    RunDir.create(tmp_path / "run", yaml.safe_dump(old, sort_keys=False), {"seed": 0})
+    cfg, _, resuming = resolve_run(TINY, [], tmp_path / "run", None, None, None)
+    assert resuming and cfg.raw["world_model"]["mi_estimator"] == "c_hidden"
+    with pytest.raises(RunDirError, match=r"was trained with world_model.mi_estimator='c_hidden', this command asks for 'own_trunk'"):
+        resolve_run(TINY, ["world_model.mi_estimator=own_trunk"], tmp_path / "run", None, None, None)
+
+
 # --------------------------------------------------------------------------- this host, and the AVX2 rerun
 
 

@@ -27,9 +27,10 @@ import yaml
 
 from .. import registry
 from ..config.variants import HAS_LAMBDA, apply_variant
-from ..config import flatten_dotted, load_config, resolve_dict
+from ..config import load_config, resolve_dict
 from ..config.base import PluginConfig
-from ..config.loader import parse_override, read_yaml
+from ..config.loader import parse_override, read_yaml, validate
+from ..config.resume import describe_refusal, resume_changes
 from ..config.schema import TrainConfig
 from ..errors import ConfigError, CsdreamError, RunDirError, unknown_name
 from ..rundir import RunDir, atomic_write_text
@@ -324,14 +325,12 @@ def check_existing_runs(plan: SweepPlan, configs: dict[str, LoadedConfig]) -> No
     for run in plan.runs:
         if not RunDir.is_run(run.dir):
             continue
-        saved = flatten_dotted(RunDir(run.dir).config_dict())
-        wanted = flatten_dotted(configs[run.name].raw)
-        for key in sorted(set(saved) | set(wanted)):
-            if key.startswith(("train.", "device", "description")) or saved.get(key) == wanted.get(key):
-                continue
+        saved = validate(RunDir(run.dir).config_dict(), source=str(run.dir))
+        wanted = validate(configs[run.name].raw, source=f"run {run.name}")  # both with the schema's defaults
+        _, refused = resume_changes(saved, wanted)
+        if refused:
             raise RunDirError(
-                f"{run.dir} was trained with {key}={saved.get(key)!r}, this sweep asks for {wanted.get(key)!r}; "
-                "use a new --out (or the sweep's original options)"
+                describe_refusal(str(run.dir), refused, "this sweep") + "; use a new --out (or the sweep's original options)"
             )
 
 

@@ -10,24 +10,13 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from ..config import ResolvedConfig, flatten_dotted, load_config, resolve_dict, validate
+from ..config import ResolvedConfig, load_config, resolve_dict, validate
 from ..config.loader import apply_overrides
+from ..config.resume import describe_refusal, resume_changes
 from ..errors import CsdreamError, RunDirError
 from ..rundir import RunDir
 from ..training.progress import eval_text
 from .common import PRESET_HELP, console, handle_errors, set_option
-
-
-def config_changes(old: dict[str, Any], new: dict[str, Any]) -> dict[str, tuple[Any, Any]]:
-    """Dotted keys whose values differ between two resolved configs."""
-    a, b = flatten_dotted(old), flatten_dotted(new)
-    return {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)}
-
-
-#: config keys (prefixes) a resumed run may change: the loop's settings, the device, and the precision
-#: (parameters and optimiser state are float32 whatever it is; a run made before ``auto`` became
-#: the default saved ``agent.precision: fp32``)
-RESUMABLE_CHANGES = ("train.", "device", "agent.precision")
 
 
 def default_run_dir(preset: str, seed: int) -> Path:
@@ -58,14 +47,11 @@ def resolve_run(
                     f"{run.path} was trained with {section.replace('_', ' ')} '{old}'; resuming it with '{new}' "
                     "is refused: use a new --run-dir"
                 )
-        changed = {k: v for k, v in config_changes(saved.raw, wanted.raw).items() if k != "description"}
-        refused = {k: v for k, v in changed.items() if not k.startswith(RESUMABLE_CHANGES)}
+        changed, refused = resume_changes(saved, wanted)
         if refused:
-            key, (old_v, new_v) = next(iter(refused.items()))
-            more = f" (and {len(refused) - 1} more)" if len(refused) > 1 else ""
             raise RunDirError(
-                f"{run.path} was trained with {key}={old_v!r}, this command asks for {new_v!r}{more}; "
-                "only train.* settings may change on resume: use a new --run-dir"
+                describe_refusal(str(run.path), refused, "this command")
+                + "; only train.* settings may change on resume: use a new --run-dir"
             )
         for key, (old_v, new_v) in changed.items():
             console.print(f"resume: {key}: {old_v!r} -> {new_v!r}", highlight=False)
