@@ -141,7 +141,8 @@ CASES: dict[str, Case] = {
     "missing preset file": Case(lambda w, here: ["train", "--preset", str(here / "nope.yaml"), "--run-dir", str(here / "new")],
                                 "nope.yaml' does not exist"),
     "preset YAML syntax error": Case(lambda w, here: ["train", "--preset", str(w["root"] / "syntax.yaml"),
-                                                      "--run-dir", str(here / "new")], "syntax.yaml:4:10: invalid YAML: expected ',' or ']'"),
+                                                      "--run-dir", str(here / "new")],
+                                     "syntax.yaml:4:10: invalid YAML: expected ',' or ']'"),
     "unknown config key": Case(train_new("--set", "train.stpes=5"),
                                "unknown config key 'train.stpes' (did you mean 'steps'?)"),
     "wrong type": Case(train_new("--set", "train.batch_size=abc"), "train.batch_size: expected an integer"),
@@ -249,7 +250,7 @@ def _original(world: dict[str, Path], case: Case, name: str) -> bytes:
 
 
 def test_a_corrupt_video_among_good_ones_is_skipped_with_a_warning(world, tmp_path):
-    proc = subprocess.run(  # noqa: PLW1510 (the exit code is asserted)
+    proc = subprocess.run(  # the exit code is asserted
         ["csdream", "train", "--preset", TINY, "--run-dir", str(tmp_path / "run"), "--no-progress",
          *[arg for item in SHORT for arg in ("--set", item)],
          "--set", "simulator.distractor.name=kinetics", "--set", f"simulator.distractor.path={world['videos'] / 'mixed'}"],

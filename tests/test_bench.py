@@ -58,7 +58,8 @@ def test_bench_prints_every_figure_and_a_json_line():
     assert result["op_breakdown"]["efficiency_ceiling"] == pytest.approx(
         result["flops"]["total"] / flop_op_s / 1e9 / result["matmul_gflops"])
     assert "even if every other op and all Python took no time" in " ".join(proc.stdout.split())
-    for label in ("train step", "updates per second", "CPU other processes took", "FLOPs per step", "matmul GFLOP/s", "step efficiency", "peak RSS",
+    for label in ("train step", "updates per second", "CPU other processes took", "FLOPs per step", "matmul GFLOP/s",
+                  "step efficiency", "peak RSS",
                   "environment agent steps/s", "env steps per hour", "replay of 3,000 steps", "allocator"):
         assert label in proc.stdout
     # a CUDA-graph run (`--cuda-graph`) times whole steps only: its table has no split rows

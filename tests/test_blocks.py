@@ -116,7 +116,8 @@ def test_under_cpu_autocast_the_fused_gru_runs_the_plain_kernels_and_keeps_less(
                 h = cell(x.to(torch.bfloat16), deter)
                 assert type(h.grad_fn).__name__ == "_LayerNormGRUGatesBackward"
             else:
-                h = _gru_gates(cell.norm(cell.linear(torch.cat([deter.to(torch.bfloat16), x.to(torch.bfloat16)], -1))).float(), deter)
+                inputs = torch.cat([deter.to(torch.bfloat16), x.to(torch.bfloat16)], -1)
+                h = _gru_gates(cell.norm(cell.linear(inputs)).float(), deter)
         assert h.dtype == torch.float32
         h.backward(grad)
         results.append([h.detach(), x.grad, deter.grad, *(p.grad for p in cell.parameters())])

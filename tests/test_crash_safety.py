@@ -173,7 +173,7 @@ def test_sigterm_and_sigint_checkpoint_and_exit_0_and_a_second_signal_stops_at_o
     run = tmp_path / "run"
     command = train_command(run, 5000, "--set", "train.prefill=100")
     stopped_at = None
-    for index, sig in enumerate((signal.SIGTERM, signal.SIGINT)):
+    for sig in (signal.SIGTERM, signal.SIGINT):
         log = tmp_path / f"{sig.name}.log"
         proc = start(command, log)
         if stopped_at is not None:

@@ -26,8 +26,8 @@ from csdream_cli.distractors.split import split_videos
 from csdream_cli.distractors.synthetic import SyntheticConfig
 from csdream_cli.distractors.synthetic import build as build_synthetic
 from csdream_cli.distractors.video_io import write_frame_folder
-from csdream_cli.media import write_mp4
 from csdream_cli.errors import ConfigError
+from csdream_cli.media import write_mp4
 
 SIZE = (24, 32)
 # Fixtures hold a corrupt video on purpose; tests that are about it use pytest.warns.

@@ -220,7 +220,8 @@ def test_a_run_saved_before_a_config_key_existed_resumes_and_a_real_change_is_st
     RunDir.create(tmp_path / "run", yaml.safe_dump(old, sort_keys=False), {"seed": 0})
     cfg, _, resuming = resolve_run(TINY, [], tmp_path / "run", None, None, None)
     assert resuming and cfg.raw["world_model"]["mi_estimator"] == "c_hidden"
-    with pytest.raises(RunDirError, match=r"was trained with world_model.mi_estimator='c_hidden', this command asks for 'own_trunk'"):
+    refusal = r"was trained with world_model.mi_estimator='c_hidden', this command asks for 'own_trunk'"
+    with pytest.raises(RunDirError, match=refusal):
         resolve_run(TINY, ["world_model.mi_estimator=own_trunk"], tmp_path / "run", None, None, None)
 
 
@@ -267,7 +268,8 @@ def test_the_probe_of_this_host_decides_the_precision_and_the_loops_kernels():
     caps = hardware.probe()
     assert resolve_precision("auto", "cpu", caps)[0] == ("bf16" if caps.native_bf16 else "fp32")
     bf16_rows = torch.ones(1, dtype=torch.bfloat16)
-    assert sequence_grads._packs(bf16_rows) == (caps.packed_linear("bfloat16") and sequence_grads._packed_linear_works(torch.bfloat16))
+    packs_bf16 = caps.packed_linear("bfloat16") and sequence_grads._packed_linear_works(torch.bfloat16)
+    assert sequence_grads._packs(bf16_rows) == packs_bf16
     if os.environ.get("ONEDNN_MAX_CPU_ISA", "").upper() == "AVX2":
         assert not caps.native_bf16 and not sequence_grads._packs(bf16_rows)
 

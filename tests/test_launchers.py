@@ -25,7 +25,14 @@ from typer.testing import CliRunner
 from csdream_cli.cli import ablate as ablate_cli
 from csdream_cli.errors import ConfigError, PluginError
 from csdream_cli.launchers import (
-    Job, JobState, JobStatus, LauncherOptions, MissingExtraError, get_launcher, lock_path, parse_resources,
+    Job,
+    JobState,
+    JobStatus,
+    LauncherOptions,
+    MissingExtraError,
+    get_launcher,
+    lock_path,
+    parse_resources,
     run_with_retries,
 )
 from csdream_cli.launchers.base import acquire_lock, resolve_program

@@ -24,11 +24,11 @@ def test_the_reward_is_one_on_the_target_and_falls_with_the_square_root_of_the_d
     env = _env(target="center")
     env.reset(seed=0)
     for distance in (0.0, 0.1, 0.3, 0.6):
-        env._agent = np.array([0.5 + distance / np.sqrt(2)] * 2)  # noqa: SLF001
+        env._agent = np.array([0.5 + distance / np.sqrt(2)] * 2)
         assert env.reward() == pytest.approx(1.0 - np.sqrt(distance / np.sqrt(2)), abs=1e-9)
-    env._agent = np.array([0.5, 0.5 + 0.3])  # noqa: SLF001
+    env._agent = np.array([0.5, 0.5 + 0.3])
     nearer = env.reward()
-    env._agent = np.array([0.5, 0.5 + 0.45])  # noqa: SLF001  (far away the reward still falls)
+    env._agent = np.array([0.5, 0.5 + 0.45])  # far away the reward still falls
     assert 0.0 < env.reward() < nearer < 1.0
 
 

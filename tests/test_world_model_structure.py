@@ -324,10 +324,15 @@ def test_encoder_and_decoder_passes_in_chunks_of_frames_change_no_value_or_gradi
     for chunk in (0, 5):  # 16 frames: one pass, or chunks of 5, 5, 5, 1
         model = make()
         model.config.cnn_chunk_frames = chunk
-        passes, projections = [], []
-        model.encoder.register_forward_hook(lambda m, args, out: passes.append(args[0].shape[0]))
-        model.decoder.convs[0].register_forward_hook(lambda m, args, out: passes.append(args[0].shape[0]))
-        model.decoder.linear.register_forward_hook(lambda m, args, out: projections.append(args[0].shape[0]))
+        passes: list[int] = []
+        projections: list[int] = []
+
+        def frames_into(seen: list[int]):
+            return lambda m, args, out: seen.append(args[0].shape[0])
+
+        model.encoder.register_forward_hook(frames_into(passes))
+        model.decoder.convs[0].register_forward_hook(frames_into(passes))
+        model.decoder.linear.register_forward_hook(frames_into(projections))
         torch.manual_seed(1)
         loss, metrics, _ = model.loss(batch)
         loss.backward()

@@ -72,7 +72,7 @@ def flop_counter() -> Any:
 
     register_packed_linear_flops()  # the observe loop's packed per-step products on the CPU
     counter = FlopCounterMode(display=False)
-    counter.mod_tracker = _GlobalOnly()
+    counter.mod_tracker = _GlobalOnly()  # type: ignore[assignment]
     return counter
 
 
@@ -123,7 +123,7 @@ def random_batch(cfg: Any, obs_shape: tuple[int, ...], action_dim: int, discrete
         action = rng.uniform(-1, 1, (b, t, action_dim)).astype(np.float32)
     is_first = np.zeros((b, t), bool)
     is_first[:, 0] = True
-    batch = {
+    batch: dict[str, np.ndarray] = {
         "image": rng.integers(0, 256, (b, t, *obs_shape), dtype=np.uint8),
         "action": action,
         "reward": rng.normal(size=(b, t)).astype(np.float32),
@@ -318,7 +318,8 @@ def render(result: dict[str, Any], console) -> None:
     from rich.markup import escape
     from rich.table import Table
 
-    compiled = (f", compiled ({result['compile']})" if result.get("compile") not in ("off", None) else "") + (", CUDA graph" if result.get("cuda_graph") else "")
+    compiled = f", compiled ({result['compile']})" if result.get("compile") not in ("off", None) else ""
+    compiled += ", CUDA graph" if result.get("cuda_graph") else ""
     table = Table(title=f"csdream bench: {result['world_model']} {result['precision']} on {result['device']}{compiled}")
     table.add_column("figure")
     table.add_column("value", justify="right")
@@ -328,7 +329,8 @@ def render(result: dict[str, Any], console) -> None:
         s = result[key]
         if s is None:  # a CUDA-graph replay times whole steps only
             continue
-        table.add_row(escape(f"{key.replace('_', ' ')} (median [min, max])"), f"{s['median_s']:.3f} s [{s['min_s']:.3f}, {s['max_s']:.3f}]")
+        table.add_row(escape(f"{key.replace('_', ' ')} (median [min, max])"),
+                      f"{s['median_s']:.3f} s [{s['min_s']:.3f}, {s['max_s']:.3f}]")
     table.add_row("updates per second (one train step each; median)", f"{result['updates_per_s']:.2f}")
     others = result.get("other_processes_cores")
     if others is not None:

@@ -52,7 +52,7 @@ def replay_figures(steps: int, obs_shape: tuple[int, ...], action_dim: int, batc
 
     rng = np.random.default_rng(seed)
     with tempfile.TemporaryDirectory(prefix="csdream-bench-replay-") as tmp:
-        episode = {
+        episode: dict[str, np.ndarray] = {
             "image": rng.integers(0, 256, (episode_length, *obs_shape), dtype=np.uint8),
             "action": np.zeros((episode_length, action_dim), np.float32),
             "reward": np.zeros(episode_length, np.float32), "is_first": np.zeros(episode_length, bool),
@@ -108,7 +108,7 @@ def data_side(cfg_data: dict[str, Any], source: str, env_steps: int, replay_step
             rate = env_steps / time_random_steps(env, env_steps) if env_steps > 0 else None
         finally:
             env.close()
-    obs_shape = tuple(int(v) for v in observation_space.shape)
+    obs_shape = tuple(int(v) for v in observation_space.shape or ())
     replay = None
     if replay_steps > 0:
         replay = replay_figures(replay_steps, obs_shape, action_dim(space), cfg.train.batch_size,

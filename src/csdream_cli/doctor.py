@@ -117,6 +117,7 @@ def check_compiler() -> Check:
 def check_default_preset() -> Check:
     """Build the default preset's simulator, step it, and build its agent (no training)."""
     import numpy as np
+    import torch
 
     from .config import load_config
     from .errors import CsdreamError
@@ -129,7 +130,7 @@ def check_default_preset() -> Check:
         env = make(cfg, seed=0, split="train")
         obs, _ = env.reset(seed=0)
         env.step(np.zeros(env.action_space.shape, np.float32))
-        build_agent(cfg, obs.shape, env.action_space, "cpu")
+        build_agent(cfg, obs.shape, env.action_space, torch.device("cpu"))
         env.close()
     except (CsdreamError, ImportError, OSError, RuntimeError, ValueError) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__

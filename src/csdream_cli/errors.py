@@ -73,7 +73,7 @@ def from_os_error(exc: OSError | UnicodeDecodeError, path: object = None) -> Csd
         )
     name = path if path is not None else exc.filename
     shown = f"'{name}'" if name is not None else "a file"
-    problem, fix = _OS_PROBLEMS.get(exc.errno, (f"failed: {exc.strerror or exc}", "check the path and re-run"))
+    problem, fix = _OS_PROBLEMS.get(exc.errno or 0, (f"failed: {exc.strerror or exc}", "check the path and re-run"))
     message = f"{shown} {problem}; {fix}"
     return CsdreamError(message) if exc.errno in BAD_INPUT_ERRNOS else WriteError(message)
 

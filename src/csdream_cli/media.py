@@ -16,7 +16,7 @@ def _upscale(frame: np.ndarray, scale: int) -> np.ndarray:
     return frame if scale == 1 else np.repeat(np.repeat(frame, scale, axis=0), scale, axis=1)
 
 
-def write_mp4(frames: Sequence[np.ndarray], path: Path, fps: int = 30, scale: int = 1) -> Path:
+def write_mp4(frames: Sequence[np.ndarray], path: Path, fps: float = 30, scale: int = 1) -> Path:
     """Write RGB uint8 frames (H, W, 3) as an MP4 (``mp4v``), optionally upscaled (nearest)."""
     import cv2
 
@@ -30,7 +30,8 @@ def write_mp4(frames: Sequence[np.ndarray], path: Path, fps: int = 30, scale: in
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
     os.close(fd)
     try:
-        writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+        fourcc = cv2.VideoWriter_fourcc(*"mp4v")  # type: ignore[attr-defined]  # missing from OpenCV's stubs
+        writer = cv2.VideoWriter(tmp, fourcc, fps, (w, h))
         if not writer.isOpened():
             raise CsdreamError(f"OpenCV cannot write MP4 video to {path}")
         try:

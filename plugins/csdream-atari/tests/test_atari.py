@@ -15,13 +15,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from csdream_atari import ATARI100K_GAMES
 from csdream_cli.config import load_config
 from csdream_cli.config.presets import preset_names
 from csdream_cli.errors import ConfigError
 from csdream_cli.simulators import build_simulator
 from csdream_cli.simulators.conformance import check_simulator
-
-from csdream_atari import ATARI100K_GAMES
 
 
 def make(seed: int = 0, **params: Any) -> gym.Env:

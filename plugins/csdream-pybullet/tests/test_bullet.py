@@ -23,7 +23,6 @@ from csdream_cli.errors import ConfigError
 from csdream_cli.simulators import build_simulator, make
 from csdream_cli.simulators.base import DistractorSpec, SimulatorSeeds
 from csdream_cli.simulators.conformance import check_simulator
-
 from csdream_pybullet import BulletConfig, build
 
 MAGENTA = np.array([255, 0, 255], np.uint8)

@@ -25,7 +25,13 @@ from ..errors import ConfigError
 from ..world_models.base import Batch, WorldModel, action_spec
 from ..world_models.branch import State
 from .behavior import (
-    Actor, ImagineStep, actor_objective, critic_loss, imagine_step, make_critic, update_slow_critic,
+    Actor,
+    ImagineStep,
+    actor_objective,
+    critic_loss,
+    imagine_step,
+    make_critic,
+    update_slow_critic,
 )
 from .config import AgentConfig
 from .cuda_graph import CapturedTrainStep

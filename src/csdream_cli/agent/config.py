@@ -9,7 +9,6 @@ from pydantic import Field, field_validator, model_validator
 
 from ..config.base import PluginConfig
 
-
 CompileMode = Literal["off", "modules", "steps"]
 #: the values of ``agent.compile`` (``csdream bench --compile``)
 COMPILE_MODES: tuple[str, ...] = get_args(CompileMode)

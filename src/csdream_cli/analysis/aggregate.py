@@ -32,7 +32,7 @@ import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -326,7 +326,7 @@ def summarize(sweep_dir: Path, *, last_k: int = LAST_K, grid_points: int = GRID_
     manifest = read_manifest(sweep_dir) or {}
     return {
         "sweep_dir": str(sweep_dir),
-        "written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "written": datetime.now(UTC).isoformat(timespec="seconds"),
         "preset": manifest.get("preset"),
         "steps": manifest.get("steps"),
         "method": method_notes(last_k, confidence, int(grid.size)),

@@ -7,9 +7,27 @@ This module re-exports the launcher interface (:class:`Job`, :class:`JobStatus`,
 from __future__ import annotations
 
 from ..launchers import (
-    BUILTIN, LAUNCHER_GROUP, THREAD_VARIABLES, Job, JobState, JobStatus, Launcher, LauncherError, LauncherOptions,
-    LocalLauncher, MissingExtraError, UpdateCallback, close_launcher, exclusive_lock, get_launcher,
-    launcher_entry_points, launcher_names, lock_path, parse_resources, require_extra, run_with_retries,
+    BUILTIN,
+    LAUNCHER_GROUP,
+    THREAD_VARIABLES,
+    Job,
+    JobState,
+    JobStatus,
+    Launcher,
+    LauncherError,
+    LauncherOptions,
+    LocalLauncher,
+    MissingExtraError,
+    UpdateCallback,
+    close_launcher,
+    exclusive_lock,
+    get_launcher,
+    launcher_entry_points,
+    launcher_names,
+    lock_path,
+    parse_resources,
+    require_extra,
+    run_with_retries,
 )
 
 __all__ = [

@@ -19,23 +19,23 @@ import shlex
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol
 
 import yaml
 
 from .. import registry
-from ..config.variants import HAS_LAMBDA, apply_variant
 from ..config import load_config, resolve_dict
 from ..config.base import PluginConfig
 from ..config.loader import parse_override, read_yaml, validate
 from ..config.resume import describe_refusal, resume_changes
 from ..config.schema import TrainConfig
+from ..config.variants import HAS_LAMBDA, apply_variant
 from ..errors import ConfigError, CsdreamError, RunDirError, unknown_name
+from ..launchers import Job
 from ..rundir import RunDir, atomic_write_text
 from ..training.logger import read_metrics
-from ..launchers import Job
 
 #: The four models of paper Fig. 7 / Fig. 14, in the order the paper discusses them.
 VARIANTS: tuple[str, ...] = ("csdreamer", "no_mi", "no_cd", "dreamer")
@@ -67,7 +67,8 @@ DEFAULT_TRAIN_COMMAND: tuple[str, ...] = (sys.executable, "-m", "csdream_cli", "
 class LoadedConfig(Protocol):
     """What :func:`validate_plan` needs of a loaded config (``csdream_cli.config.ResolvedConfig``)."""
 
-    raw: dict[str, Any]
+    @property
+    def raw(self) -> dict[str, Any]: ...
 
     def to_yaml(self) -> str: ...
 
@@ -309,7 +310,7 @@ def plan_sweep(
 def validate_plan(plan: SweepPlan, loader: ConfigLoader | None = None) -> dict[str, LoadedConfig]:
     """Resolve and validate every run's config (``load_config`` by default); the first bad one
     raises a :class:`ConfigError` naming the run, before anything is written or launched."""
-    load = loader or load_config
+    load: ConfigLoader = loader or load_config
     configs: dict[str, LoadedConfig] = {}
     for run in plan.runs:
         try:
@@ -343,7 +344,7 @@ def manifest_dict(plan: SweepPlan, launch: dict[str, Any] | None = None) -> dict
     resumed elsewhere) and every run's folder, overrides and command."""
     return {
         "format": 1,
-        "written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "written": datetime.now(UTC).isoformat(timespec="seconds"),
         **({"launch": launch} if launch else {}),
         "preset": plan.preset,
         "variants": list(plan.variants),

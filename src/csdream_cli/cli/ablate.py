@@ -25,15 +25,34 @@ from rich.markup import escape
 from rich.table import Table
 
 from ..analysis import aggregate
-from ..launchers import (
-    JobState, JobStatus, Launcher, LauncherOptions, close_launcher, exclusive_lock, get_launcher, launcher_names,
-    parse_resources, run_with_retries,
-)
 from ..analysis.sweep import (
-    CONFIGS, DEFAULT_TRAIN_COMMAND, MANIFEST, TRAIN_LOG, VARIANTS, RunSpec, RunState, SweepPlan, check_existing_runs,
-    plan_sweep, run_state, validate_plan, write_sweep_files,
+    CONFIGS,
+    DEFAULT_TRAIN_COMMAND,
+    MANIFEST,
+    TRAIN_LOG,
+    VARIANTS,
+    RunSpec,
+    RunState,
+    SweepPlan,
+    check_existing_runs,
+    plan_sweep,
+    run_state,
+    validate_plan,
+    write_sweep_files,
 )
 from ..errors import ConfigError, unknown_name
+from ..launchers import (
+    JobState,
+    JobStatus,
+    Launcher,
+    LauncherOptions,
+    close_launcher,
+    exclusive_lock,
+    get_launcher,
+    launcher_names,
+    parse_resources,
+    run_with_retries,
+)
 from ..rundir import check_inside, check_writable, inside
 from .common import PRESET_HELP, console, handle_errors, set_option
 

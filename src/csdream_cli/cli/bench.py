@@ -22,17 +22,27 @@ def bench(
     device: str = typer.Option("auto", "--device", help="auto (CUDA when present) | cpu | cuda | cuda:N"),
     iters: int = typer.Option(3, "--iters", min=1, help="timed train steps"),
     warmup: int = typer.Option(1, "--warmup", min=0, help="untimed train steps first"),
-    env_steps: int = typer.Option(200, "--env-steps", min=0, help="random-policy agent steps to time the simulator (0: skip; then the simulator is not even built where its plugin declares its spaces, as dmc does)"),
-    threads: int = typer.Option(None, "--threads", min=1, help="torch threads (default: the preset's train.threads, else torch's choice)"),
+    env_steps: int = typer.Option(
+        200, "--env-steps", min=0,
+        help="random-policy agent steps to time the simulator (0: skip; then the simulator is not even built where "
+             "its plugin declares its spaces, as dmc does)"),
+    threads: int = typer.Option(None, "--threads", min=1, help="torch threads (default: the preset's train.threads, "
+                                                               "else torch's choice)"),
     compile: str = typer.Option(
         None, "--compile",
         help="off | modules | steps: what torch.compile compiles (agent.compile; steps: each time step's function, "
              "fastest for small networks on a CPU; default: the preset's)"),
     replay_steps: int = typer.Option(100_000, "--replay-steps", min=0,
-                                     help="fill a replay of this many steps and report its memory (0: skip; 1000000 for the full size)"),
-    replay_memmap: bool = typer.Option(False, "--replay-memmap", help="measure the on-disk memory-mapped replay (train.replay_memmap)"),
-    op_breakdown: bool = typer.Option(False, "--op-breakdown", help="time one more step op by op: time and GFLOP/s per op category (convolution, matmul, no-FLOP ops, views) and the slowest ops"),
-    cuda_graph: bool = typer.Option(False, "--cuda-graph/--no-cuda-graph", help="CUDA only: replay the train step as one captured CUDA graph (agent.cuda_graph)"),
+                                     help="fill a replay of this many steps and report its memory (0: skip; 1000000 "
+                                          "for the full size)"),
+    replay_memmap: bool = typer.Option(False, "--replay-memmap", help="measure the on-disk memory-mapped replay "
+                                                                      "(train.replay_memmap)"),
+    op_breakdown: bool = typer.Option(
+        False, "--op-breakdown",
+        help="time one more step op by op: time and GFLOP/s per op category (convolution, matmul, no-FLOP ops, "
+             "views) and the slowest ops"),
+    cuda_graph: bool = typer.Option(False, "--cuda-graph/--no-cuda-graph", help="CUDA only: replay the train step as "
+                                                                                "one captured CUDA graph (agent.cuda_graph)"),
     overrides: list[str] = set_option(),
     as_json: bool = typer.Option(False, "--json", help="also print everything as one JSON line"),
 ) -> None:

@@ -69,7 +69,9 @@ def usage_error(exc: typer.TyperException) -> int:
     param = getattr(exc, "param", None)
     cause = exc.__cause__
     opts = getattr(param, "opts", None) or []
-    if opts and cause is not None and hasattr(cause, "errors"):  # a pydantic ValidationError
+    import pydantic
+
+    if opts and isinstance(cause, pydantic.ValidationError):
         from ..config.errors import format_validation_error
 
         message = format_validation_error(cause, None, opts[0], typed=True)
@@ -109,7 +111,7 @@ def handle_errors(func: F) -> F:
                 raise
             raise typer.Exit(code) from None
 
-    wrapper.error_boundary = True  # type: ignore[attr-defined]  (tests check every command has it)
+    wrapper.error_boundary = True  # type: ignore[attr-defined]  # tests check every command has it
     return wrapper  # type: ignore[return-value]
 
 

@@ -57,8 +57,10 @@ def evaluate(
     checkpoint: str = typer.Option("latest", "--checkpoint", help="'latest' or the env step of a checkpoint"),
     video: bool = typer.Option(False, "--video", help="also write an MP4 of the first episode (what the agent saw)"),
     seed: int = typer.Option(None, "--seed", help="evaluation seed (default: the run's seed)"),
-    distractor_split: str = typer.Option("train", "--distractor-split", help="train | eval: background videos to use (Appendix E.4)"),
-    policy: str = typer.Option(None, "--policy", help="sample | mode: how actions are chosen (default: the run's train.eval_policy)"),
+    distractor_split: str = typer.Option("train", "--distractor-split", help="train | eval: background videos to use "
+                                                                             "(Appendix E.4)"),
+    policy: str = typer.Option(None, "--policy", help="sample | mode: how actions are chosen (default: the run's "
+                                                      "train.eval_policy)"),
     explore: bool = typer.Option(False, "--explore", help="the same as --policy sample"),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
 ) -> None:

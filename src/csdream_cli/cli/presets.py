@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
+import typer
 import yaml
 from rich.syntax import Syntax
 from rich.table import Table
-
-import typer
 
 from ..config import load_config, preset_names, presets_dir, resolve_dict
 from ..config.loader import read_yaml

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.progress import Progress
@@ -20,7 +21,8 @@ def probe(
     k: int = typer.Option(5, "--k", min=1, help="neighbours of the KNN regressor"),
     checkpoint: str = typer.Option("latest", "--checkpoint", help="'latest' or the env step of a checkpoint"),
     all_checkpoints: bool = typer.Option(False, "--all-checkpoints", help="R² of every checkpoint on the same data (Figure 16)"),
-    data: Path = typer.Option(None, "--data", help="probe on fixed data: another run's directory (its training episodes, see --episodes-from) or a probe .npz file"),
+    data: Path = typer.Option(None, "--data", help="probe on fixed data: another run's directory (its training "
+                                                   "episodes, see --episodes-from) or a probe .npz file"),
     episodes_from: str = typer.Option(
         "auto", "--episodes-from",
         help="replay: the last --last training episodes of the --data run (or of RUN_DIR), as the paper (E.6) | "
@@ -66,12 +68,13 @@ def probe(
             with Progress(console=console, transient=True) as bar:
                 task = bar.add_task("collecting probe episodes", total=episodes)
                 dataset = collect(loaded.agent, env, episodes, seed, torch_device,
-                                  progress=lambda i, ret: bar.update(task, completed=i, description=f"collecting (return {ret:.1f})"))
+                                  progress=lambda i, ret: bar.update(task, completed=i,
+                                                                     description=f"collecting (return {ret:.1f})"))
         finally:
             env.close()
         data_info = {"source": "rollout", "policy": "mode", "checkpoint_step": loaded.step,
                      "note": "episodes of the probed policy itself: the paper warns R² is artificially high on them"}
-    _check_k(k, *dataset.image.shape[:2], test_fraction)
+    _check_k(k, dataset.image.shape[0], dataset.image.shape[1], test_fraction)
     if data_info["source"] == "rollout":
         dataset.save(out_dir / "episodes.npz")
     steps = run.checkpoint_steps() if all_checkpoints else [loaded.step]
@@ -81,7 +84,7 @@ def probe(
         for step in steps:
             agent = loaded.agent if step == loaded.step else load_run(run.path, step, torch_device).agent
             feats = encode(agent.world_model, dataset, torch_device)
-            row = {"step": step}
+            row: dict[str, Any] = {"step": step}
             for latent in ("s", "c"):
                 if latent not in feats:
                     row[f"{latent}_r2"] = None

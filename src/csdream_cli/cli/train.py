@@ -71,7 +71,8 @@ def train(
     overrides: list[str] = set_option(),
     steps: int = typer.Option(None, "--steps", help="environment steps to train for (sets train.steps)"),
     seed: int = typer.Option(None, "--seed", help="master seed (sets seed)"),
-    run_dir: Path = typer.Option(None, "--run-dir", "-o", help="run directory (default: runs/<preset>-seed<seed>); an existing one is resumed"),
+    run_dir: Path = typer.Option(None, "--run-dir", "-o", help="run directory (default: runs/<preset>-seed<seed>); an "
+                                                               "existing one is resumed"),
     device: str = typer.Option(None, "--device", help="auto | cpu | cuda (default: the config's, auto)"),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show the progress bar"),
 ) -> None:

@@ -78,7 +78,7 @@ _YamlLoader.add_implicit_resolver(  # copies SafeLoader's resolvers: yaml.safe_l
 
 def load_yaml(text: str) -> Any:
     """``yaml.safe_load`` with YAML 1.2 exponent floats (see :class:`_YamlLoader`)."""
-    return yaml.load(text, Loader=_YamlLoader)  # noqa: S506 - a SafeLoader subclass
+    return yaml.load(text, Loader=_YamlLoader)  # a SafeLoader subclass
 
 
 def read_yaml(path: Path) -> dict[str, Any]:

@@ -18,7 +18,10 @@ def config_changes(old: dict[str, Any], new: dict[str, Any]) -> dict[str, tuple[
     return {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)}
 
 
-def resume_changes(saved: ResolvedConfig, wanted: ResolvedConfig) -> tuple[dict[str, tuple[Any, Any]], dict[str, tuple[Any, Any]]]:
+Changes = dict[str, tuple[Any, Any]]
+
+
+def resume_changes(saved: ResolvedConfig, wanted: ResolvedConfig) -> tuple[Changes, Changes]:
     """``(allowed, refused)``: the settings a resume would change, split by :data:`RESUMABLE_CHANGES`.
 
     Both configs are compared *after validation*, so a key added to the schema since the run was
@@ -31,7 +34,7 @@ def resume_changes(saved: ResolvedConfig, wanted: ResolvedConfig) -> tuple[dict[
     return allowed, refused
 
 
-def describe_refusal(where: str, refused: dict[str, tuple[Any, Any]], asker: str) -> str:
+def describe_refusal(where: str, refused: Changes, asker: str) -> str:
     """One line naming the first refused change (and how many more) for a ``RunDirError``."""
     key, (old_v, new_v) = next(iter(refused.items()))
     more = f" (and {len(refused) - 1} more)" if len(refused) > 1 else ""

@@ -107,7 +107,7 @@ class BackgroundSource(ABC):
     def frame(self) -> np.ndarray:
         """The current frame, ``uint8`` ``(height, width, 3)``."""
 
-    def rewind(self) -> None:
+    def rewind(self) -> None:  # noqa: B027  (a hook: most sources keep no state)
         """Forget the playback state, so the next :meth:`reset` starts as a new source would.
 
         Only sources whose playback runs on across episodes (DBC's continuous buffer) keep state

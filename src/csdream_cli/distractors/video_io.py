@@ -31,7 +31,7 @@ class UnreadableVideo(Exception):
 
 
 def _cv2() -> Any:
-    import cv2  # noqa: PLC0415 (lazy: keeps plugin imports cheap)
+    import cv2  # lazy: keeps plugin imports cheap
 
     return cv2
 

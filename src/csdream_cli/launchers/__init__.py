@@ -27,8 +27,19 @@ from typing import Any
 
 from ..errors import CsdreamError, PluginError, unknown_name
 from .base import (
-    THREAD_VARIABLES, Job, JobState, JobStatus, Launcher, LauncherError, LauncherOptions, MissingExtraError,
-    UpdateCallback, exclusive_lock, lock_path, parse_resources, require_extra,
+    THREAD_VARIABLES,
+    Job,
+    JobState,
+    JobStatus,
+    Launcher,
+    LauncherError,
+    LauncherOptions,
+    MissingExtraError,
+    UpdateCallback,
+    exclusive_lock,
+    lock_path,
+    parse_resources,
+    require_extra,
 )
 from .local import LocalLauncher
 

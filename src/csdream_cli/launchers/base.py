@@ -59,7 +59,7 @@ class Job:
     env: dict[str, str] = field(default_factory=dict)
 
 
-class JobState(str, enum.Enum):
+class JobState(str, enum.Enum):  # noqa: UP042  (StrEnum would change str() of a state)
     QUEUED = "queued"
     RUNNING = "running"
     DONE = "done"

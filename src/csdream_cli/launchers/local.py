@@ -13,8 +13,16 @@ from typing import IO
 
 from ..errors import RunDirError
 from .base import (
-    Job, JobState, JobStatus, LauncherOptions, UpdateCallback, acquire_lock, job_environment, supervise,
-    lock_path, log_line,
+    Job,
+    JobState,
+    JobStatus,
+    LauncherOptions,
+    UpdateCallback,
+    acquire_lock,
+    job_environment,
+    lock_path,
+    log_line,
+    supervise,
 )
 
 Running = tuple[JobStatus, "subprocess.Popen[bytes]", IO[bytes]]

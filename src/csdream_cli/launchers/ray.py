@@ -28,8 +28,19 @@ from typing import Any
 
 from ..errors import ConfigError
 from .base import (
-    CANNOT_START, CannotStart, Job, JobState, JobStatus, LauncherError, LauncherOptions, UpdateCallback,
-    node_name, require_extra, run_job, start_command, supervise,
+    CANNOT_START,
+    CannotStart,
+    Job,
+    JobState,
+    JobStatus,
+    LauncherError,
+    LauncherOptions,
+    UpdateCallback,
+    node_name,
+    require_extra,
+    run_job,
+    start_command,
+    supervise,
 )
 
 #: Environment for a Ray started by the sweep: bound to loopback, no usage reporting.
@@ -137,7 +148,7 @@ def start_local_ray(ray: ModuleType, num_cpus: int | None = None, temp_dir: Path
         os.environ.setdefault(key, value)
     constants = sys.modules.get("ray._private.ray_constants")
     if constants is not None and os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] == "0":
-        setattr(constants, "ENABLE_RAY_CLUSTER", False)  # read when ray was imported; the node address follows it
+        constants.ENABLE_RAY_CLUSTER = False  # read when ray was imported; the node address follows it
     extra: dict[str, Any] = {}
     if temp_dir is not None:
         Path(temp_dir).mkdir(parents=True, exist_ok=True)
@@ -207,7 +218,7 @@ class RayLauncher:
             try:
                 if self.address is None:
                     temp_dir, move_to = ray_temp_dir(self.state_dir)
-                    self._move_session = (temp_dir, move_to) if move_to is not None else None
+                    self._move_session = (temp_dir, move_to) if temp_dir is not None and move_to is not None else None
                     start_local_ray(ray, temp_dir=temp_dir)
                 else:
                     ray.init(address=self.address, log_to_driver=False, logging_level="warning")

@@ -23,8 +23,20 @@ from typing import Any
 
 from ..errors import ConfigError
 from .base import (
-    CANNOT_START, CannotStart, Job, JobState, JobStatus, LauncherError, LauncherOptions, RunningCommand, UpdateCallback,
-    common_folder, node_name, require_extra, start_command, supervise,
+    CANNOT_START,
+    CannotStart,
+    Job,
+    JobState,
+    JobStatus,
+    LauncherError,
+    LauncherOptions,
+    RunningCommand,
+    UpdateCallback,
+    common_folder,
+    node_name,
+    require_extra,
+    start_command,
+    supervise,
 )
 
 CLUSTERS = ("slurm", "local")

@@ -64,7 +64,7 @@ class Compositor(ABC):
     #: whether :meth:`compose` needs the geom-id map of the rendered frame
     needs_segmentation: bool = False
 
-    def before_render(self, background: np.ndarray) -> None:
+    def before_render(self, background: np.ndarray) -> None:  # noqa: B027  (a hook: most compositors need none)
         """Called with the current background frame before the scene is rendered."""
 
     @abstractmethod

@@ -112,17 +112,19 @@ def check_simulator(
     """
     factory = env_or_factory if callable(env_or_factory) and not isinstance(env_or_factory, gym.Env) else None
     env = factory() if factory is not None else env_or_factory
+    if not isinstance(env, gym.Env):
+        raise ConformanceError(f"a simulator must be a gymnasium.Env, got {type(env).__name__}")
     passed: list[str] = []
     try:
-        _require(isinstance(env, gym.Env), f"a simulator must be a gymnasium.Env, got {type(env).__name__}")
         if gymnasium_checks:
             with warnings.catch_warnings():
                 warnings.simplefilter("default")
                 check_env(env.unwrapped, skip_render_check=True, skip_close_check=True)
             passed.append("gymnasium.check_env")
         space = env.observation_space
-        _require(isinstance(space, gym.spaces.Box) and space.dtype == np.uint8 and len(space.shape) == 3
-                 and space.shape[-1] == 3, f"observation_space must be Box(0, 255, (H, W, 3), uint8), got {space}")
+        if not (isinstance(space, gym.spaces.Box) and space.dtype == np.uint8 and len(space.shape) == 3
+                and space.shape[-1] == 3):
+            raise ConformanceError(f"observation_space must be Box(0, 255, (H, W, 3), uint8), got {space}")
         _require(bool(np.all(space.low == 0) and np.all(space.high == 255)),
                  "observation_space bounds must be 0 and 255")
         _require(isinstance(env.action_space, (gym.spaces.Box, gym.spaces.Discrete)),
@@ -131,7 +133,7 @@ def check_simulator(
         repeat = getattr(env, "action_repeat", None)
         _require(isinstance(repeat, int) and not isinstance(repeat, bool) and repeat >= 1,
                  f"action_repeat must be a positive int, got {repeat!r}")
-        names = getattr(env, "true_state_names", None)
+        names: Any = getattr(env, "true_state_names", None)
         _require(isinstance(names, (list, tuple)) and all(isinstance(n, str) for n in names)
                  and len(set(names)) == len(names), "true_state_names must be a list of distinct strings")
         info_dict = getattr(env, "run_info", None)

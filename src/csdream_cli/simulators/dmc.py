@@ -48,7 +48,7 @@ class DMCConfig(PluginConfig):
     @classmethod
     def _backend_first(cls, data: Any) -> Any:
         # MUJOCO_GL must be set before the task check below imports dm_control.
-        from .gl import GL_BACKENDS, configure_mujoco_gl  # noqa: PLC0415
+        from .gl import GL_BACKENDS, configure_mujoco_gl
 
         backend = data.get("mujoco_gl", "egl") if isinstance(data, dict) else "egl"
         if backend in GL_BACKENDS:
@@ -60,7 +60,7 @@ class DMCConfig(PluginConfig):
     def _known_task(cls, task: str) -> str:
         if task in SUITE_TASKS:  # validated without importing dm_control (~110 MB, ~1.5 s)
             return task
-        from .gl import import_suite  # noqa: PLC0415
+        from .gl import import_suite
 
         suite, _ = import_suite(None)  # a task added by a newer dm_control
         names = [f"{domain}-{name}" for domain, name in suite.ALL_TASKS]
@@ -113,7 +113,7 @@ def split_task(task: str) -> tuple[str, str]:
 
 def state_names(model: Any) -> list[str]:
     """``qpos/<joint>[/<axis>]`` then ``qvel/<joint>[/<axis>]`` for every coordinate of the model."""
-    import mujoco  # noqa: PLC0415
+    import mujoco
 
     qpos: list[str] = [""] * model.nq
     qvel: list[str] = [""] * model.nv
@@ -135,7 +135,7 @@ class DMCSimulator(Simulator):
     """A dm_control suite task as a Gymnasium environment of composited pixel observations."""
 
     def __init__(self, params: DMCConfig, *, distractor: DistractorSpec, seeds: SimulatorSeeds) -> None:
-        from .gl import import_suite  # noqa: PLC0415
+        from .gl import import_suite
 
         suite, self._backend = import_suite(params.mujoco_gl)
         self.params, self.distractor, self._seeds = params, distractor, seeds
@@ -163,8 +163,8 @@ class DMCSimulator(Simulator):
     # ------------------------------------------------------------------ set-up
 
     def _setup_background(self) -> None:
-        from . import compositing  # noqa: PLC0415
-        from .rendering import SceneRenderer, SkyboxTexture, set_ground_alpha  # noqa: PLC0415
+        from . import compositing
+        from .rendering import SceneRenderer, SkyboxTexture, set_ground_alpha
 
         params, spec, physics = self.params, self.distractor, self.physics
         model = physics.model
@@ -216,7 +216,7 @@ class DMCSimulator(Simulator):
         """
         if seed is not None:
             self._seeds = SimulatorSeeds.derive(seed, self._seeds.split)
-            self._env.task._random = np.random.RandomState(self._seeds.physics_seed())  # noqa: SLF001
+            self._env.task._random = np.random.RandomState(self._seeds.physics_seed())
             self._background_rng = self._seeds.background_rng()
             self._reseed_gym_stream(self._seeds)
         if self.background is not None and (options or {}).get("restart_background"):
@@ -290,7 +290,7 @@ class DMCSimulator(Simulator):
 
     @property
     def run_info(self) -> dict[str, Any]:
-        import mujoco  # noqa: PLC0415
+        import mujoco
 
         model = self.physics.model
         return {

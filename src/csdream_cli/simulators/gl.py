@@ -70,7 +70,7 @@ def import_suite(backend: str | None) -> tuple[Any, str]:
     """``dm_control.suite`` imported under ``backend`` (``None``: as configured), and the backend in effect."""
     active = configure_mujoco_gl(backend) if backend is not None else os.environ.get("MUJOCO_GL", "auto")
     try:
-        from dm_control import suite  # noqa: PLC0415 (after MUJOCO_GL is set)
+        from dm_control import suite  # after MUJOCO_GL is set
     except (ImportError, RuntimeError, OSError, AttributeError) as exc:
         raise rendering_error(active, exc) from exc
     return suite, active

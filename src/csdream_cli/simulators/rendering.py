@@ -69,7 +69,7 @@ class SceneRenderer:
         self._physics = physics
         try:
             self._contexts = physics.contexts
-        except Exception as exc:  # noqa: BLE001 (GL errors come in many types)
+        except Exception as exc:  # GL errors come in many types
             raise rendering_error(backend, exc) from exc
         self._model, self._data = model.ptr, physics.data.ptr
         max_geom = 2000 + 2 * (model.ngeom + model.nsite + model.njnt + model.ntendon + model.nbody)

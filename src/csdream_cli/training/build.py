@@ -64,7 +64,7 @@ def load_run(path: Path, checkpoint: str | int = "latest", device: torch.device 
     # analysis runs a few passes of new shapes: compiling them would take longer than running them
     cfg = dataclasses.replace(cfg, agent=cfg.agent.model_copy(update={"compile": "off"}))
     try:
-        agent = build_agent(cfg, env.observation_space.shape, env.action_space, torch.device(device))
+        agent = build_agent(cfg, tuple(env.observation_space.shape or ()), env.action_space, torch.device(device))
     finally:
         env.close()
     load_agent_state(agent, data, ckpt_path)

@@ -14,6 +14,7 @@ def to_env_action(action: np.ndarray, space: gym.Space) -> Any:
     """The agent's action vector (one-hot for discrete spaces) as the simulator expects it."""
     if isinstance(space, gym.spaces.Discrete):
         return int(np.argmax(action))
+    assert isinstance(space, gym.spaces.Box), space  # the conformance check allows Box or Discrete
     low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
     if np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and not (np.all(low == -1) and np.all(high == 1)):
         action = low + (np.clip(action, -1.0, 1.0) + 1.0) * 0.5 * (high - low)  # the agent acts in [-1, 1]
@@ -26,6 +27,7 @@ def random_action(space: gym.Space, rng: np.random.Generator) -> np.ndarray:
         vec = np.zeros(space.n, np.float32)
         vec[rng.integers(space.n)] = 1.0
         return vec
+    assert isinstance(space, gym.spaces.Box), space
     low = np.maximum(space.low, -1.0)
     high = np.minimum(space.high, 1.0)
     return rng.uniform(low, high).astype(np.float32)
@@ -34,7 +36,7 @@ def random_action(space: gym.Space, rng: np.random.Generator) -> np.ndarray:
 def action_dim(space: gym.Space) -> int:
     if isinstance(space, gym.spaces.Discrete):
         return int(space.n)
-    return int(np.prod(space.shape))
+    return int(np.prod(space.shape or ()))
 
 
 @dataclass

@@ -18,7 +18,7 @@ from ..rundir import atomic_write_text, open_append
 
 def read_metrics(path: Path) -> list[dict[str, Any]]:
     """Every complete line of a metrics file (a torn or undecodable line is ignored)."""
-    rows = []
+    rows: list[dict[str, Any]] = []
     if not Path(path).is_file():
         return rows
     for line in Path(path).read_bytes().splitlines():

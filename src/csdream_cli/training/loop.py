@@ -45,15 +45,13 @@ from ..rundir import METRICS, RunDir, atomic_write_json
 from ..simulators import make as make_simulator
 from .allocator import keep_freed_memory
 from .build import build_agent
-from .checkpoint import check_compatible, latest_checkpoint_data, load_agent_state, restore_rng, rng_state
-from .checkpoint import save_checkpoint
+from .checkpoint import check_compatible, latest_checkpoint_data, load_agent_state, restore_rng, rng_state, save_checkpoint
 from .device import batch_to_device
 from .evaluate import action_dim, random_action, random_rollout, return_summary, rollout, to_env_action
 from .logger import MetricsLogger, last_logged_step
-from .trackers import check_trackers, open_trackers
 from .progress import progress_bar, stats_line
 from .replay import Replay
-
+from .trackers import check_trackers, open_trackers
 
 #: where a run keeps its random-policy baseline (see :meth:`Trainer.random_baseline`)
 RANDOM_BASELINE_FILE = "eval/random_policy.json"
@@ -128,7 +126,7 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.env = make_simulator(cfg, seed=cfg.seed, split="train")
         try:
-            self.obs_shape = tuple(self.env.observation_space.shape)
+            self.obs_shape = tuple(self.env.observation_space.shape or ())
             self.action_space = self.env.action_space
             self.agent = build_agent(cfg, self.obs_shape, self.action_space, device)
         except BaseException:
@@ -146,7 +144,8 @@ class Trainer:
         self._closed = False
         self._stop_signal: int | None = None
         self._final_checkpoint = False  # the checkpoint at the end of train() is written
-        self._signal_depth, self._previous_handlers = 0, {}
+        self._signal_depth = 0
+        self._previous_handlers: dict[int, Any] = {}
         self.last_return: float | None = None
         self.last_metrics: dict[str, Any] = {}
         self._sums: dict[str, float] = {}  # update metrics summed since the last logged row
@@ -161,6 +160,13 @@ class Trainer:
             self.env.close()
 
     # ------------------------------------------------------------------ resume / checkpoint
+
+    @property
+    def opened_replay(self) -> Replay:
+        """The replay buffer, once :meth:`resume` has opened it."""
+        if self.replay is None:
+            raise RuntimeError("the replay is opened by resume(): call it before training")
+        return self.replay
 
     def _open_replay(self) -> Replay:
         tc = self.train_cfg
@@ -277,7 +283,7 @@ class Trainer:
 
     def _updates_owed(self) -> int:
         c = self.counters
-        if c.env_steps < self.train_cfg.prefill or len(self.replay) < self.train_cfg.batch_length:
+        if c.env_steps < self.train_cfg.prefill or len(self.opened_replay) < self.train_cfg.batch_length:
             c.update_base, c.updates_at_base = c.agent_steps, c.updates
             return 0
         target = c.updates_at_base + math.floor((c.agent_steps - c.update_base) * self.updates_per_step)
@@ -285,7 +291,7 @@ class Trainer:
 
     def _update(self) -> None:
         tc, c = self.train_cfg, self.counters
-        batch_np = self.replay.sample(tc.batch_size, tc.batch_length, self.sampler_rng)
+        batch_np = self.opened_replay.sample(tc.batch_size, tc.batch_length, self.sampler_rng)
         batch = batch_to_device(batch_np, self.device)
         if not self._announced_compile and self.agent.compiled:
             self._announced_compile = True  # the first compiled update waits for the compiler
@@ -453,7 +459,7 @@ class Trainer:
         progress = progress_bar(self.console, show_progress)
         state = self.agent.initial_policy_state(1)
         obs, info = self.env.reset(seed=episode_seed(self.cfg.seed, "train", c.episodes))
-        self.replay.add(obs, np.zeros(dim, np.float32), 0.0, True, False, info.get("true_state"))
+        self.opened_replay.add(obs, np.zeros(dim, np.float32), 0.0, True, False, info.get("true_state"))
         is_first, episode_return = True, 0.0
         with progress:
             task = progress.add_task("train", total=total, completed=min(c.env_steps, total), stats="")
@@ -473,14 +479,14 @@ class Trainer:
                 c.agent_steps += 1
                 c.env_steps += self.action_repeat
                 episode_return += float(reward)
-                self.replay.add(obs, action, float(reward), False, bool(terminated), info.get("true_state"))
+                self.opened_replay.add(obs, action, float(reward), False, bool(terminated), info.get("true_state"))
                 if terminated or truncated:
-                    self.replay.finish_episode(c.env_steps)
+                    self.opened_replay.finish_episode(c.env_steps)
                     c.episodes += 1
                     self.last_return = episode_return
                     self.last_metrics.update({"episode/return": episode_return, "episode/count": c.episodes})
                     obs, info = self.env.reset(seed=episode_seed(self.cfg.seed, "train", c.episodes))
-                    self.replay.add(obs, np.zeros(dim, np.float32), 0.0, True, False, info.get("true_state"))
+                    self.opened_replay.add(obs, np.zeros(dim, np.float32), 0.0, True, False, info.get("true_state"))
                     state = self.agent.initial_policy_state(1)
                     is_first, episode_return = True, 0.0
                 # ---- learn
@@ -503,7 +509,7 @@ class Trainer:
                         "perf/updates_per_s": (c.updates - start_updates) / elapsed,
                         "perf/update_time_fraction": update_time / elapsed,
                         "train/updates": c.updates,
-                        "train/replay_steps": len(self.replay),
+                        "train/replay_steps": len(self.opened_replay),
                     }
                     logger.log(c.env_steps, row)
                     next_log += tc.log_every

@@ -39,6 +39,14 @@ KEYS = ("image", "action", "reward", "is_first", "is_terminal")
 TRUE_STATE, TRUE_STATE_NAMES = "true_state", "true_state_names"
 
 
+def _episode_name_field(path: Path, group: int) -> int:
+    """Field ``group`` of a saved episode's file name (1: the episode number, 2: its last env step)."""
+    match = _EPISODE.match(path.name)
+    if match is None:
+        raise ValueError(f"{path.name} is not a replay episode file name")
+    return int(match.group(group))
+
+
 def lazy_zeros(shape: tuple[int, ...], dtype: np.dtype | type) -> np.ndarray:
     """A zero-filled array on its own anonymous memory map: pages are committed only when written
     (1M 64x64x3 frames reserve 12.3 GB but cost nothing until filled), independent of how the
@@ -70,7 +78,7 @@ class Replay:
         self.directory = Path(directory) if directory is not None else None
         if memmap_path is not None:
             memmap_path.parent.mkdir(parents=True, exist_ok=True)
-            self.image = np.lib.format.open_memmap(
+            self.image: np.ndarray = np.lib.format.open_memmap(
                 memmap_path, mode="w+", dtype=np.uint8, shape=(self.capacity, *obs_shape)
             )
         else:
@@ -193,12 +201,12 @@ class Replay:
         if not directory.is_dir():
             return []
         files = [p for p in directory.iterdir() if _EPISODE.match(p.name)]
-        return sorted(files, key=lambda p: int(_EPISODE.match(p.name).group(1)))
+        return sorted(files, key=lambda p: _episode_name_field(p, 1))
 
     @staticmethod
     def episode_env_step(path: Path) -> int:
         """The env step at which a saved episode finished (from its file name)."""
-        return int(_EPISODE.match(path.name).group(2))
+        return _episode_name_field(path, 2)
 
     @staticmethod
     def read_episode(path: Path) -> dict[str, np.ndarray]:
@@ -214,7 +222,9 @@ class Replay:
 
     def load(self, directory: Path | None = None) -> int:
         """Load the saved episodes (newest kept when over capacity); returns how many were read."""
-        directory = Path(directory or self.directory)
+        directory = directory or self.directory
+        if directory is None:
+            raise ValueError("Replay.load: no directory given and the replay has none")
         files = self.episode_files(directory)
         count = 0
         for path in files:
@@ -231,7 +241,7 @@ class Replay:
             self._open_start, self._open_len = None, 0
             count += 1
         if files:
-            self.saved_episodes = int(_EPISODE.match(files[-1].name).group(1)) + 1
+            self.saved_episodes = _episode_name_field(files[-1], 1) + 1
         return count
 
     # ------------------------------------------------------------------ sampling

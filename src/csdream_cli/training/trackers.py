@@ -70,7 +70,8 @@ class WandbTracker:
 
         run_id = ids.ids.get("wandb") or uuid.uuid4().hex[:12]
         self._run = wandb.init(project=project, name=Path(run_dir).name, id=run_id, resume="allow",
-                               dir=str(run_dir), config=config, mode=mode, reinit="create_new")
+                               dir=str(run_dir), config=config, mode=mode,  # type: ignore[arg-type]
+                               reinit="create_new")
         ids.remember("wandb", run_id)
 
     def log(self, step: int, values: dict[str, float]) -> None:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from typing import cast
 
 import torch
 import torch.nn.functional as F
@@ -107,7 +108,7 @@ class _LayerNormSiLU(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, x: Tensor, weight: Tensor, bias: Tensor, eps: float) -> Tensor:  # type: ignore[override]
+    def forward(ctx, x: Tensor, weight: Tensor, bias: Tensor, eps: float) -> Tensor:
         normed, mean, rstd = torch.native_layer_norm(x, (x.shape[-1],), weight, bias, eps)
         ctx.save_for_backward(x, weight, bias, mean, rstd)
         ctx.eps = eps
@@ -115,7 +116,7 @@ class _LayerNormSiLU(torch.autograd.Function):
 
     @staticmethod
     @torch.autograd.function.once_differentiable
-    def backward(ctx, grad: Tensor):  # type: ignore[override]
+    def backward(ctx, grad: Tensor):
         x, weight, bias, mean, rstd = ctx.saved_tensors
         mask = list(ctx.needs_input_grad[:3])
         shape = (x.shape[-1],)
@@ -241,7 +242,7 @@ class _LayerNormGRUGates(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, pre: Tensor, weight: Tensor, bias: Tensor, eps: float, deter: Tensor) -> Tensor:  # type: ignore[override]
+    def forward(ctx, pre: Tensor, weight: Tensor, bias: Tensor, eps: float, deter: Tensor) -> Tensor:
         parts, mean, rstd = torch.native_layer_norm(pre, (pre.shape[-1],), weight, bias, eps)
         ctx.save_for_backward(pre, weight, bias, mean, rstd, deter)
         ctx.eps = eps
@@ -249,7 +250,7 @@ class _LayerNormGRUGates(torch.autograd.Function):
 
     @staticmethod
     @torch.autograd.function.once_differentiable
-    def backward(ctx, grad: Tensor):  # type: ignore[override]
+    def backward(ctx, grad: Tensor):
         pre, weight, bias, mean, rstd, deter = ctx.saved_tensors
         shape = (pre.shape[-1],)
         parts = torch.native_layer_norm(pre, shape, weight, bias, ctx.eps)[0].to(deter.dtype)
@@ -318,12 +319,13 @@ class RecomputedConvInputs:
         self._hooks.__exit__(*exc)
         self._recipes.clear()
 
-    def channel_norm_silu(self, norm: nn.LayerNorm, x: Tensor) -> Tensor:
+    def channel_norm_silu(self, norm: nn.Module, x: Tensor) -> Tensor:
         """SiLU(LayerNorm over the channels) of an NCHW tensor, noted for recomputation when fused."""
+        layer_norm = cast(nn.LayerNorm, norm)  # an item of an nn.ModuleList
         nhwc = x.permute(0, 2, 3, 1)
-        out = norm_silu(norm, nhwc).permute(0, 3, 1, 2)
-        if _fusable(norm, nhwc):  # the fused block keeps nhwc: the recipe costs no memory
-            self._recipes[_tensor_key(out)] = (nhwc, norm.weight, norm.bias, norm.eps)
+        out = norm_silu(layer_norm, nhwc).permute(0, 3, 1, 2)
+        if _fusable(layer_norm, nhwc):  # the fused block keeps nhwc: the recipe costs no memory
+            self._recipes[_tensor_key(out)] = (nhwc, layer_norm.weight, layer_norm.bias, layer_norm.eps)
         return out
 
     def _pack(self, t: Tensor) -> object:

@@ -39,7 +39,14 @@ from ..registry import Plugin
 from .base import Batch, WorldModel, WorldModelConfig
 from .blocks import DenseNormAct, output_linear, to_compute_dtype
 from .branch import (
-    LatentBranch, State, clip_action, expand_state, observe_steps, reset_where_first, stack_states, time_steps,
+    LatentBranch,
+    State,
+    clip_action,
+    expand_state,
+    observe_steps,
+    reset_where_first,
+    stack_states,
+    time_steps,
 )
 from .distributions import categorical_entropy, categorical_kl, kl_balance, unimix_logits
 from .sequence_grads import SequenceWeightGradients

@@ -19,7 +19,14 @@ from torch import Tensor
 from ..registry import Plugin
 from .base import Batch, WorldModel, WorldModelConfig
 from .branch import (
-    LatentBranch, State, clip_action, expand_state, observe_steps, reset_where_first, stack_states, time_steps,
+    LatentBranch,
+    State,
+    clip_action,
+    expand_state,
+    observe_steps,
+    reset_where_first,
+    stack_states,
+    time_steps,
 )
 from .distributions import categorical_entropy, kl_balance
 from .sequence_grads import SequenceWeightGradients

@@ -29,6 +29,7 @@ CPU without AVX-512 (or AVX-NE-CONVERT), or under ``ONEDNN_MAX_CPU_ISA=AVX2``, b
 from __future__ import annotations
 
 import contextvars
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -109,14 +110,14 @@ class _WeightTap(torch.autograd.Function):
     """Identity (or the one cast to the compute dtype) whose backward is the weight gradient."""
 
     @staticmethod
-    def forward(ctx, weight: Tensor, dtype: torch.dtype, slot: _WeightSlot) -> Tensor:  # type: ignore[override]
+    def forward(ctx, weight: Tensor, dtype: torch.dtype, slot: _WeightSlot) -> Tensor:
         ctx.slot, ctx.weight_dtype, ctx.dtype = slot, weight.dtype, dtype
         ctx.set_materialize_grads(False)
         return weight.view_as(weight) if weight.dtype == dtype else weight.to(dtype)
 
     @staticmethod
     @torch.autograd.function.once_differentiable
-    def backward(ctx, grad: Tensor | None):  # type: ignore[override]
+    def backward(ctx, grad: Tensor | None):
         slot = ctx.slot
         # every step's backward through this tap has run: drop its packed weights and the tap
         # itself now rather than with the slot, which is in a reference cycle with the tap's
@@ -140,7 +141,7 @@ class _DeferredLinear(torch.autograd.Function):
     backward returns ``dx`` and ``d add`` and records ``(x, dy)`` for the weight's tap."""
 
     @staticmethod
-    def forward(ctx, x: Tensor, weight: Tensor, add: Tensor | None, slot: _WeightSlot) -> Tensor:  # type: ignore[override]
+    def forward(ctx, x: Tensor, weight: Tensor, add: Tensor | None, slot: _WeightSlot) -> Tensor:
         ctx.save_for_backward(x, weight)
         ctx.slot = slot
         ctx.add_shape = None if add is None else add.shape
@@ -151,7 +152,7 @@ class _DeferredLinear(torch.autograd.Function):
 
     @staticmethod
     @torch.autograd.function.once_differentiable
-    def backward(ctx, grad: Tensor):  # type: ignore[override]
+    def backward(ctx, grad: Tensor):
         x, weight = ctx.saved_tensors
         grad = grad.to(weight.dtype)
         ctx.slot.packed.pop((weight.dtype, False), None)  # the forward's packed weight: no longer needed

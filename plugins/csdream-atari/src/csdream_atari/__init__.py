@@ -24,7 +24,7 @@ __all__ = ["ATARI100K_GAMES", "AtariConfig", "PLUGIN", "build"]
 
 def build(params: AtariConfig, *, distractor: DistractorSpec, seeds: SimulatorSeeds) -> AtariSimulator:
     """The ``atari`` simulator factory: imports ale-py and builds an :class:`~.env.AtariSimulator`."""
-    from .env import build as build_simulator  # noqa: PLC0415 (ale-py only when a simulator is built)
+    from .env import build as build_simulator  # ale-py only when a simulator is built
 
     return build_simulator(params, distractor=distractor, seeds=seeds)
 

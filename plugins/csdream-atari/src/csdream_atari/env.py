@@ -52,7 +52,7 @@ def ale_py_version() -> str:
 
 def rom_digest(path: Path) -> str:
     """The MD5 of a ROM file (how ALE identifies a ROM), for the run record."""
-    return hashlib.md5(path.read_bytes()).hexdigest()  # noqa: S324 (an identifier, not security)
+    return hashlib.md5(path.read_bytes()).hexdigest()  # an identifier, not security
 
 
 class AtariSimulator(Simulator):
@@ -79,7 +79,7 @@ class AtariSimulator(Simulator):
         self.actions: list[Action] = list(action_set)
         if self.actions[0] != Action.NOOP:
             raise RuntimeError(f"ALE action 0 of {params.game} is {self.actions[0].name}, not NOOP")
-        self.action_space = gym.spaces.Discrete(len(self.actions))
+        self.action_space: gym.spaces.Discrete = gym.spaces.Discrete(len(self.actions))
         size = params.image_size
         self.observation_space = gym.spaces.Box(0, 255, (size, size, 3), np.uint8)
         height, width = self.ale.getScreenDims()

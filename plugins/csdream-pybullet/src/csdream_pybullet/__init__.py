@@ -24,7 +24,7 @@ __all__ = ["BulletConfig", "PLUGIN", "TASK_NAMES", "build"]
 
 def build(params: BulletConfig, *, distractor: DistractorSpec, seeds: SimulatorSeeds) -> BulletSimulator:
     """The ``bullet`` simulator factory: imports pybullet and builds a :class:`~.env.BulletSimulator`."""
-    from .env import build as build_simulator  # noqa: PLC0415 (pybullet only when a simulator is built)
+    from .env import build as build_simulator  # pybullet only when a simulator is built
 
     return build_simulator(params, distractor=distractor, seeds=seeds)
 
