@@ -6,7 +6,6 @@ import contextlib
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # must precede any dm_control import
-os.environ.setdefault("CSDREAM_TEST", "1")
 
 import pytest
 import torch

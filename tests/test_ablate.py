@@ -24,13 +24,13 @@ from pydantic import create_model
 from typer.testing import CliRunner
 
 from csdream_cli.analysis import aggregate, rl_statistics, sweep
-from csdream_cli.analysis.launch import JobState, JobStatus, LocalLauncher, exclusive_lock, get_launcher
 from csdream_cli.cli import ablate as ablate_cli
 from csdream_cli.config import resolve_dict
 from csdream_cli.config.base import PluginConfig
 from csdream_cli.config.loader import parse_override
 from csdream_cli.config.schema import TrainConfig
 from csdream_cli.errors import ConfigError, PluginError, RunDirError
+from csdream_cli.launchers import JobState, JobStatus, LocalLauncher, exclusive_lock, get_launcher
 
 T3 = 3.182446305284263  # t(0.975, df=3)
 T1 = 12.706204736174698  # t(0.975, df=1)
@@ -237,7 +237,8 @@ def test_options_parse():
     (["--set", "seed=3"], "set it with --seeds"),
     (["--set", "world_model.name=rssm"], "set it with --variants"),
     (["--lambda", "1", "--set", "world_model.lambda_mi=2"], "conflicts with --lambda"),
-    (["--variants", "no_mi", "--lambda", "1"], "applies only to the csdreamer variant"),
+    (["--variants", "no_mi", "--lambda", "1"],
+     "--lambda applies only to the variants with a regulariser (csdreamer), which --variants does not include"),
     (["--set", "train.nope=1"], "run csdreamer-lambda1-seed0: unknown config key 'train.nope'"),
 ])
 def test_bad_input_exits_2_with_one_line_and_launches_nothing(tmp_path, recorder, args, fragment):
@@ -391,7 +392,7 @@ def test_local_launcher_runs_processes_reports_failures_and_retries_only_them(tm
 
 
 def test_local_launcher_limits_parallel_jobs_and_logs(tmp_path):
-    from csdream_cli.analysis.launch import Job
+    from csdream_cli.launchers import Job
 
     code = "import time, pathlib, sys; p = pathlib.Path(sys.argv[1]); p.touch(); time.sleep(0.3); print('ok')"
     jobs = [Job(f"j{i}", [sys.executable, "-c", code, str(tmp_path / f"j{i}")], tmp_path / f"j{i}.log") for i in range(3)]

@@ -131,3 +131,17 @@ def test_extends_cycles_are_reported(tmp_path):
     (tmp_path / "b.yaml").write_text("extends: a\n")
     with pytest.raises(ConfigError, match="cycle"):
         load_config(str(tmp_path / "a.yaml"))
+
+
+def test_a_set_lambda_that_no_mi_or_no_cd_ignores_is_warned_about_and_one_that_counts_is_not():
+    import warnings
+
+    from csdream_cli.config import load_config
+
+    for variant in ("no_mi", "no_cd"):
+        with pytest.warns(UserWarning, match=rf"--set world_model.lambda_mi has no effect: variant '{variant}' has no L_MI"):
+            load_config("quickstart", [f"world_model.variant={variant}", "world_model.lambda_mi=5"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # csdreamer uses λ; λ = 0 is what no_mi runs with anyway
+        assert load_config("quickstart", ["world_model.lambda_mi=5"]).raw["world_model"]["lambda_mi"] == 5.0
+        load_config("quickstart", ["world_model.variant=no_mi", "world_model.lambda_mi=0"])

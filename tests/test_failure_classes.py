@@ -169,6 +169,34 @@ NOT_UTF8 = "is not UTF-8 text"
 NOT_A_FOLDER = "exists and is not a folder"
 WRITES_NOTHING = "writes no file"
 
+
+def both(*setups: Callable[[Path], None]) -> Callable[[Path], None]:
+    return lambda here: [setup(here) for setup in setups] and None
+
+
+def kinetics_list(name: str = "train.csv") -> Callable[[Path], None]:
+    """A Kinetics annotation list with one clip of one class."""
+    return lambda here: (here / name).write_text("label,youtube_id,time_start,time_end,split\n"
+                                                 "driving car,abc,1,2,train\n")
+
+
+NOWHERE = "http://127.0.0.1:9"  # nothing listens there: a command that got as far as the network fails
+
+
+def data_davis(*extra: str, to: str = "place/davis") -> Callable[[Path], list[str]]:
+    return lambda here: ["data", "davis", "--to", str(here / to), "--url", f"{NOWHERE}/DAVIS.zip", "--no-progress",
+                         *extra]
+
+
+def data_kinetics(*extra: str, to: str = "place/clips", annotations: str = "train.csv") -> Callable[[Path], list[str]]:
+    return lambda here: ["data", "kinetics", "--class", "driving car", "--to", str(here / to), "--annotations",
+                         str(here / annotations), "--url-template", NOWHERE + "/{youtube_id}.mp4", *extra]
+
+
+DATA_LINKS = ("writes only into the folder it is given: each file under a temporary name renamed over the final one "
+              "(a link in its place is replaced, not followed); the folder itself may be a link to a data disk")
+
+
 MATRIX: dict[str, dict[str, Case | NA | list[Case]]] = {
     "simulate": {
         "wrong_kind": Case(lambda here: ["simulate", "--preset", TINY, "--out", str(here / "FILE")], NOT_A_FOLDER,
@@ -255,7 +283,8 @@ MATRIX: dict[str, dict[str, Case | NA | list[Case]]] = {
         "symlink": NA(WRITES_NOTHING),
         "option_range": Case(lambda here: ["bench", "--preset", TINY, "--iters", "0"],
                              "--iters 0 is out of range: must be >= 1"),
-        "nonsense": Case(lambda here: ["bench", "--preset", TINY, "--world-model", ""], "--world-model '' is not csrssm"),
+        "nonsense": Case(lambda here: ["bench", "--preset", TINY, "--world-model", ""],
+                         "--world-model '' is not an installed world model"),
     },
     "plugins list": {
         **{cls: NA("reads and writes no file of the user") for cls in CLASSES[:5]},
@@ -284,6 +313,39 @@ MATRIX: dict[str, dict[str, Case | NA | list[Case]]] = {
         "option_range": Case(lambda here: ["presets", "show", "quickstart", "--set", "train.steps=0"],
                              "train.steps: 0 is out of range: must be >= 1"),
         "nonsense": Case(lambda here: ["presets", "show", ""], "unknown preset ''"),
+    },
+    "data davis": {
+        "wrong_kind": Case(data_davis(to="FILE"), NOT_A_FOLDER, setup=touch("FILE")),
+        "read_only": Case(data_davis(), RO, code=4, read_only="place"),
+        "undecodable": Case(data_davis(to="place"), f"csdream-data.json' {NOT_UTF8}",
+                            setup=undecodable("place/csdream-data.json")),
+        "refused": Case(data_davis("--sha256", "abc"), "--sha256 'abc' is not a SHA-256 (64 hex digits)"),
+        "symlink": NA(DATA_LINKS),
+        "option_range": Case(data_davis("--jobs", "2"), "no such option: --jobs"),
+        "nonsense": Case(lambda here: ["data", "davis", "--to", str(here / "place" / "davis"), "--url", ""],
+                         "--url '' is not an http or https address"),
+    },
+    "data kinetics": {
+        "wrong_kind": Case(data_kinetics(to="FILE"), NOT_A_FOLDER, setup=both(touch("FILE"), kinetics_list())),
+        "read_only": Case(data_kinetics(), RO, code=4, read_only="place", setup=kinetics_list()),
+        "undecodable": Case(data_kinetics(annotations="bad.csv"), f"bad.csv' {NOT_UTF8}", setup=undecodable("bad.csv")),
+        "refused": Case(data_kinetics("--class", "drivng car"),
+                        "unknown Kinetics-400 class 'drivng car' (did you mean 'driving car'?)", setup=kinetics_list()),
+        "symlink": NA(DATA_LINKS),
+        "option_range": Case(data_kinetics("--jobs", "0"), "--jobs 0 is out of range: must be >= 1",
+                             setup=kinetics_list()),
+        "nonsense": Case(lambda here: ["data", "kinetics", "--class", "driving car", "--to", str(here / "place" / "c"),
+                                       "--url-template", "https://example.org/clip.mp4"],
+                         "--url-template 'https://example.org/clip.mp4' does not contain {youtube_id}"),
+    },
+    "data list": {
+        "wrong_kind": Case(lambda here: ["data", "list", str(here / "FILE")], NOT_A_FOLDER, setup=touch("FILE")),
+        "read_only": NA(WRITES_NOTHING),
+        "undecodable": NA("reads no text file: a video or image that OpenCV cannot decode is listed as unreadable"),
+        "refused": NA(WRITES_NOTHING),
+        "symlink": NA(WRITES_NOTHING),
+        "option_range": Case(lambda here: ["data", "list", str(here / "place"), "--kind", "x"], "no such option: --kind"),
+        "nonsense": Case(lambda here: ["data", "list", ""], "FOLDER '' is empty: give a folder"),
     },
 }
 

@@ -291,8 +291,9 @@ def test_ray_sweep_survives_a_killed_run_and_resumes_only_it(tmp_path, local_ray
     nodes = local_ray.nodes()
     assert nodes and all(n["NodeManagerAddress"] == "127.0.0.1" for n in nodes)
     out = tmp_path / "sw"
-    args = (*SWEEP, "--seeds", "0,1,2,3", "--out", str(out), "--launcher", "ray", "--resources", "num_cpus=1")
-    killer = Killer(out / "no_mi-seed2")
+    # two runs, one killed: on 2 cores both train at once (num_cpus=1 each), so the sweep is one round
+    args = (*SWEEP, "--seeds", "0,1", "--out", str(out), "--launcher", "ray", "--resources", "num_cpus=1")
+    killer = Killer(out / "no_mi-seed1")
     killer.start()
     try:
         first = invoke(*args)
@@ -301,27 +302,27 @@ def test_ray_sweep_survives_a_killed_run_and_resumes_only_it(tmp_path, local_ray
     assert killer.killed, first.output
     assert first.exit_code == 1, first.output
     flat = first.output.replace("\n", "")
-    assert "failed no_mi-seed2 (exit code -9 on " in flat and str(out / "no_mi-seed2" / "train.log") in flat
-    assert json.loads((out / "no_mi-seed2" / "run.json").read_text()).get("status") != "finished"
+    assert "failed no_mi-seed1 (exit code -9 on " in flat and str(out / "no_mi-seed1" / "train.log") in flat
+    assert json.loads((out / "no_mi-seed1" / "run.json").read_text()).get("status") != "finished"
     manifest = yaml.safe_load((out / "sweep.yaml").read_text())
-    assert manifest["launch"] == {"launcher": "ray", "jobs": 4, "max_retries": 0, "resources": {"num_cpus": 1.0}}
-    others = [out / f"no_mi-seed{s}" for s in (0, 1, 3)]
+    assert manifest["launch"] == {"launcher": "ray", "jobs": 2, "max_retries": 0, "resources": {"num_cpus": 1.0}}
+    others = [out / "no_mi-seed0"]
     before = {d: ((d / "train.log").read_text(), (d / "metrics.jsonl").stat().st_mtime_ns) for d in others}
     for d in others:
         check_finished_once(d, 1, "csdream ablate (ray on")
 
     second = invoke(*args)
     assert second.exit_code == 0, second.output
-    assert "3 finished, 1 to resume, 0 new" in second.output
-    log = check_finished_once(out / "no_mi-seed2", 2, "csdream ablate (ray on")
+    assert "1 finished, 1 to resume, 0 new" in second.output
+    log = check_finished_once(out / "no_mi-seed1", 2, "csdream ablate (ray on")
     assert RESUMED in log and log.count("new run") == 1
     for d in others:  # finished runs were not run again
         assert ((d / "train.log").read_text(), (d / "metrics.jsonl").stat().st_mtime_ns) == before[d]
     summary = json.loads((out / "report" / "summary.json").read_text())
-    assert summary["groups"][0]["runs"] == 4 and summary["groups"][0]["finished"] == 4
+    assert summary["groups"][0]["runs"] == 2 and summary["groups"][0]["finished"] == 2
 
     third = invoke(*args)
-    assert third.exit_code == 0 and "4 finished, 0 to resume, 0 new" in third.output
+    assert third.exit_code == 0 and "2 finished, 0 to resume, 0 new" in third.output
 
 
 @pytest.mark.slow

@@ -25,9 +25,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from . import registry
 from .bench_data import data_side, in_child, peak_rss_gib
 from .config import resolve_dict, validate
-from .config.variants import apply_variant
+from .config.variants import DEFAULT_WORLD_MODEL, apply_variant
 from .errors import ConfigError
 
 
@@ -152,10 +153,9 @@ def _stats(times: list[float]) -> dict[str, float]:
 def bench_config(preset: str, world_model: str | None, precision: str | None, overrides: list[str]):
     """The preset's config with the benchmark's world model and precision applied."""
     data = resolve_dict(preset, overrides)
-    if world_model == "rssm":
-        data = apply_variant(data, "dreamer")
-    elif world_model == "csrssm" and (data.get("world_model") or {}).get("name") == "rssm":
-        data = apply_variant(data, "csdreamer")
+    current = (data.get("world_model") or {}).get("name", DEFAULT_WORLD_MODEL)
+    if world_model is not None and world_model != current:  # the asked model's default variant, same sizes
+        data = apply_variant(data, registry.variants_of(registry.get("world_model", world_model))[0].name)
     if precision is not None:
         data.setdefault("agent", {})["precision"] = precision
     return validate(data, source=preset)

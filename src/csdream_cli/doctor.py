@@ -39,6 +39,7 @@ EXTRAS: tuple[tuple[str, str, str, str], ...] = (
     ("submitit", "submitit", "ablate --launcher slurm", "pip install 'csdream[slurm]'"),
     ("wandb", "wandb", "train.loggers: wandb", "pip install 'csdream[wandb]'"),
     ("mlflow", "mlflow-skinny", "train.loggers: mlflow", "pip install 'csdream[mlflow]'"),
+    ("yt_dlp", "yt-dlp", "csdream data kinetics", "pip install 'csdream[data]'"),
     ("pybullet", "pybullet", "PyBullet presets (csdream-pybullet)", "pip install 'csdream[pybullet]'"),
     ("ale_py", "ale-py", "Atari presets (csdream-atari)", "pip install 'csdream[atari]'"),
 )

@@ -14,12 +14,12 @@ A plugin module is imported only when its plugin is selected (:func:`get`) or li
 from __future__ import annotations
 
 import importlib.metadata as md
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from .config.base import PluginConfig
 from .errors import PluginError, unknown_name
+from .plugin_config import PluginConfig
 
 #: kind -> entry-point group
 GROUPS: dict[str, str] = {
@@ -55,6 +55,57 @@ class Plugin:
     factory: Callable[..., Any]
     description: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One named setting of a world model that ``csdream ablate`` sweeps and ``bench`` measures.
+
+    Attributes:
+        name: what users type (``--variants csdreamer,no_mi``); unique among installed world models.
+        label: its name in reports and legends (``"CsDreamer w/o MI"``); empty: the name.
+        settings: the world-model keys the variant sets (``{"variant": "no_mi", "lambda_mi": 0.0}``).
+        lambda_key: the key of the regulariser weight that ``ablate --lambda`` sweeps for this
+            variant; ``None``: the variant has no λ axis.
+    """
+
+    name: str
+    label: str = ""
+    settings: Mapping[str, Any] = field(default_factory=dict)
+    lambda_key: str | None = None
+
+    @property
+    def display(self) -> str:
+        return self.label or self.name
+
+
+@dataclass(frozen=True)
+class WorldModelPlugin(Plugin):
+    """A world-model plugin with what ablations need to know about it.
+
+    Attributes:
+        variants: its named variants, the first being the default. A world model that declares
+            none (a plain :class:`Plugin`) has one, named after the plugin.
+        size_keys: this model's key for each size setting it shares with other world models, by
+            the common name (the DreamerV3 RSSM's keys: ``deter``, ``stoch``, ``classes``,
+            ``hidden``, ``beta_dyn``, ``beta_rep``), e.g. ``{"deter": "s_deter"}``; a key not
+            listed is shared under its own name. Switching a config between two world models maps
+            the sizes through these names, so an ablation compares models of the same size.
+    """
+
+    variants: tuple[Variant, ...] = ()
+    size_keys: Mapping[str, str] = field(default_factory=dict)
+
+
+def variants_of(plugin: Plugin) -> tuple[Variant, ...]:
+    """The variants a world-model plugin declares (one named after it if it declares none)."""
+    declared = tuple(getattr(plugin, "variants", ()) or ())
+    return declared or (Variant(plugin.name),)
+
+
+def size_keys_of(plugin: Plugin) -> Mapping[str, str]:
+    """A world-model plugin's key for each common size name (see :class:`WorldModelPlugin`)."""
+    return getattr(plugin, "size_keys", None) or {}
 
 
 @dataclass
@@ -163,3 +214,19 @@ def list_plugins(kinds: list[str] | None = None) -> list[PluginInfo]:
 def clear_cache() -> None:
     """Forget imported plugins (tests that install a plugin distribution call this)."""
     _CACHE.clear()
+
+
+def world_model_variants() -> dict[str, tuple[str, Variant]]:
+    """Every variant of every importable world-model plugin: ``name -> (world model, variant)``,
+    in the order of the world models' names, each one's variants in its declared order. A broken
+    plugin is left out here (``csdream plugins list`` shows its error); where two world models
+    declare the same variant name, the first keeps it."""
+    found: dict[str, tuple[str, Variant]] = {}
+    for model in names("world_model"):
+        try:
+            plugin = get("world_model", model)
+        except PluginError:
+            continue
+        for variant in variants_of(plugin):
+            found.setdefault(variant.name, (model, variant))
+    return found

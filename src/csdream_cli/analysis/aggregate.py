@@ -38,11 +38,12 @@ from typing import Any
 
 import numpy as np
 
+from ..config.variants import fixed_lambda, takes_lambda, variant_label, variant_names
 from ..errors import RunDirError
 from ..rundir import RunDir, atomic_write_bytes, atomic_write_json, atomic_write_text
 from ..training.logger import read_metrics
 from . import rl_statistics
-from .sweep import VARIANT_LABELS, VARIANTS, lambda_tag, read_manifest
+from .sweep import lambda_tag, read_manifest
 
 LAST_K = 10
 CONFIDENCE = 0.95
@@ -227,13 +228,14 @@ def sweep_runs(sweep_dir: Path) -> list[dict[str, Any]]:
     if manifest is not None:
         return [{**r, "dir": sweep_dir / str(r.get("dir", r["name"]))} for r in manifest["runs"]]
     found = []
+    known = variant_names()
     for path in sorted(p for p in sweep_dir.iterdir() if p.is_dir()) if sweep_dir.is_dir() else []:
         match = _RUN_NAME.match(path.name)
-        if not match or match["variant"] not in VARIANTS:
+        if not match or match["variant"] not in known:
             continue
         lam = match["lam"]
         try:
-            lambda_mi = float(lam) if lam is not None else (None if match["variant"] == "dreamer" else 0.0)
+            lambda_mi = float(lam) if lam is not None else fixed_lambda(match["variant"])
         except ValueError:
             continue
         found.append({"name": path.name, "variant": match["variant"], "lambda_mi": lambda_mi,
@@ -259,14 +261,16 @@ def read_run(entry: dict[str, Any], last_k: int = LAST_K) -> RunRecord:
 
 
 def group_label(variant: str, lambda_mi: float | None) -> str:
-    """Legend text: the paper's model names, with λ for CsDreamer."""
-    label = VARIANT_LABELS.get(variant, variant)
-    return f"{label} (λ={lambda_tag(lambda_mi)})" if variant == "csdreamer" and lambda_mi is not None else label
+    """Legend text: the paper's model names, with λ for a variant with a λ axis (CsDreamer)."""
+    label = variant_label(variant)
+    swept = variant in variant_names() and takes_lambda(variant)
+    return f"{label} (λ={lambda_tag(lambda_mi)})" if swept and lambda_mi is not None else label
 
 
 def _group_order(key: tuple[str, float | None]) -> tuple[int, float]:
     variant, lam = key
-    rank = VARIANTS.index(variant) if variant in VARIANTS else len(VARIANTS)
+    order = variant_names()
+    rank = order.index(variant) if variant in order else len(order)
     return rank, -1.0 if lam is None else lam
 
 

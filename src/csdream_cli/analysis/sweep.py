@@ -31,25 +31,23 @@ from ..config.base import PluginConfig
 from ..config.loader import parse_override, read_yaml, validate
 from ..config.resume import describe_refusal, resume_changes
 from ..config.schema import TrainConfig
-from ..config.variants import HAS_LAMBDA, apply_variant
-from ..errors import ConfigError, CsdreamError, RunDirError, unknown_name
+from ..config.variants import (
+    DEFAULT_WORLD_MODEL,
+    PAPER_VARIANTS,
+    apply_variant,
+    find_variant,
+    fixed_lambda,
+    takes_lambda,
+    variant_names,
+)
+from ..errors import ConfigError, CsdreamError, RunDirError
 from ..launchers import Job
 from ..rundir import RunDir, atomic_write_text
 from ..training.logger import read_metrics
 
-#: The four models of paper Fig. 7 / Fig. 14, in the order the paper discusses them.
-VARIANTS: tuple[str, ...] = ("csdreamer", "no_mi", "no_cd", "dreamer")
-#: Variants that carry the decoupling regulariser, hence a λ axis.
-REGULARISED: frozenset[str] = frozenset({"csdreamer"})
-#: Names the paper uses in its legends.
-VARIANT_LABELS: dict[str, str] = {
-    "csdreamer": "CsDreamer",
-    "no_mi": "CsDreamer w/o MI",
-    "no_cd": "CsDreamer w/o CD",
-    "dreamer": "Dreamer",
-}
-#: The world-model plugin each variant trains.
-VARIANT_WORLD_MODEL: dict[str, str] = {"csdreamer": "csrssm", "no_mi": "csrssm", "no_cd": "csrssm", "dreamer": "rssm"}
+#: The four models of paper Fig. 7 / Fig. 14 (the default of ``--variants``); any variant a
+#: world-model plugin declares can join a sweep (:mod:`csdream_cli.config.variants`).
+VARIANTS: tuple[str, ...] = PAPER_VARIANTS
 #: Settings the sweep itself controls, and the option that sets each.
 SWEEP_KEYS: dict[str, str] = {
     "seed": "--seeds",
@@ -89,16 +87,17 @@ def lambda_tag(value: float) -> str:
 
 
 def run_name(variant: str, lambda_mi: float | None, seed: int) -> str:
-    """``csdreamer-lambda0.1-seed3``; λ appears only for the regularised variant."""
-    if variant in REGULARISED:
+    """``csdreamer-lambda0.1-seed3``; λ appears only for a variant with a λ axis."""
+    if takes_lambda(variant):
         return f"{variant}-lambda{lambda_tag(lambda_mi or 0.0)}-seed{seed}"
     return f"{variant}-seed{seed}"
 
 
 @dataclass(frozen=True)
 class GridPoint:
-    """One (variant, λ, seed) of the grid. ``lambda_mi`` is 0 for ``no_mi``/``no_cd`` (no
-    regulariser, paper App. D.3) and ``None`` for ``dreamer`` (its world model has no λ)."""
+    """One (variant, λ, seed) of the grid. ``lambda_mi`` is the swept λ of a variant with a λ axis,
+    else the one it fixes: 0 for ``no_mi``/``no_cd`` (no regulariser, paper App. D.3), ``None``
+    for ``dreamer`` (its world model has no λ)."""
 
     variant: str
     lambda_mi: float | None
@@ -110,16 +109,15 @@ class GridPoint:
 
 
 def expand_grid(variants: Sequence[str], lambdas: Sequence[float], seeds: Sequence[int]) -> list[GridPoint]:
-    """Cross variants with seeds, and ``csdreamer`` also with every λ (others get one entry per seed)."""
+    """Cross variants with seeds, and a variant with a λ axis (``csdreamer``) also with every λ
+    (others get one entry per seed). Unknown variant names fail with a did-you-mean."""
     points: list[GridPoint] = []
     for variant in variants:
-        if variant not in VARIANTS:
-            raise ConfigError(unknown_name("variant", variant, VARIANTS))
-        if variant in REGULARISED:
+        find_variant(variant)
+        if takes_lambda(variant):
             points += [GridPoint(variant, float(lam), int(s)) for lam in lambdas for s in seeds]
         else:
-            lam = None if VARIANT_WORLD_MODEL[variant] == "rssm" else 0.0
-            points += [GridPoint(variant, lam, int(s)) for s in seeds]
+            points += [GridPoint(variant, fixed_lambda(variant), int(s)) for s in seeds]
     return points
 
 
@@ -148,32 +146,36 @@ def variant_overrides(variant: str, lambda_mi: float | None, base_world_model: d
     When only the name, variant and λ change, the overrides are the readable dotted keys
     (``world_model.variant=no_mi``); otherwise the whole section is replaced.
     """
-    target = VARIANT_WORLD_MODEL[variant]
-    has_lambda = variant in HAS_LAMBDA
+    target, declared = find_variant(variant)
     section = apply_variant({"world_model": dict(base_world_model)}, variant,
-                            lambda_mi if has_lambda else None)["world_model"]
-    if target == "csrssm" and not has_lambda:
-        section["lambda_mi"] = 0.0
+                            lambda_mi if declared.lambda_key else None)["world_model"]
     target_fields = set(world_model_schema(target).model_fields)
     other_fields: set[str] = set()
-    for other in sorted(set(VARIANT_WORLD_MODEL.values()) - {target}):
-        other_fields |= set(world_model_schema(other).model_fields)
+    for other in sorted(set(registry.names("world_model")) - {target}):
+        try:
+            other_fields |= set(world_model_schema(other).model_fields)
+        except CsdreamError:  # a broken plugin: `csdream plugins list` shows why
+            continue
     section = {k: v for k, v in section.items() if k == "name" or k in target_fields or k not in other_fields}
-    changed = [k for k in ("name", "variant", "lambda_mi") if k in section and base_world_model.get(k) != section[k]]
+    named = ("name", *declared.settings, *([declared.lambda_key] if declared.lambda_key else []))
+    named = tuple(dict.fromkeys(named))
+    changed = [k for k in named if k in section and base_world_model.get(k) != section[k]]
     untouched = all(section.get(k) == v for k, v in base_world_model.items() if k not in changed)
-    if base_world_model.get("name", "csrssm") == target and untouched and set(section) <= set(base_world_model) | set(changed):
-        return [f"world_model.{k}={yaml_value(section[k])}" for k in ("name", "variant", "lambda_mi") if k in section]
+    same_model = base_world_model.get("name", DEFAULT_WORLD_MODEL) == target
+    if same_model and untouched and set(section) <= set(base_world_model) | set(changed):
+        return [f"world_model.{k}={yaml_value(section[k])}" for k in named if k in section]
     return [f"world_model={yaml_value(section)}"]
 
 
-def check_overrides(overrides: Sequence[str], lambdas_given: bool) -> None:
-    """Refuse ``--set`` keys that the sweep's own options control (``seed``: use ``--seeds``...)."""
+def check_overrides(overrides: Sequence[str], lambda_keys: Sequence[str] = ()) -> None:
+    """Refuse ``--set`` keys that the sweep's own options control (``seed``: use ``--seeds``...;
+    ``lambda_keys``: the world-model keys ``--lambda`` sets, when it is given)."""
     for text in overrides:
         key = ".".join(parse_override(text)[0])
         if key in SWEEP_KEYS:
             raise ConfigError(f"--set {key} conflicts with the sweep: set it with {SWEEP_KEYS[key]} instead")
-        if key == "world_model.lambda_mi" and lambdas_given:
-            raise ConfigError("--set world_model.lambda_mi conflicts with --lambda: give the λ values with --lambda")
+        if key in {f"world_model.{k}" for k in lambda_keys}:
+            raise ConfigError(f"--set {key} conflicts with --lambda: give the λ values with --lambda")
 
 
 # --------------------------------------------------------------------------- the plan
@@ -246,13 +248,17 @@ def _preset_argument(preset: str) -> str:
     return str(Path(preset).expanduser().absolute()) if looks_like_path else preset
 
 
-def _preset_lambda(preset: str, world_model: dict[str, Any]) -> float:
-    value = world_model.get("lambda_mi")
-    if value is None and world_model.get("name", "csrssm") == "csrssm":
-        field = world_model_schema("csrssm").model_fields.get("lambda_mi")
+def _preset_lambda(preset: str, world_model: dict[str, Any], variant: str) -> float:
+    """The λ a sweep without ``--lambda`` uses for ``variant``: the preset's, else its world model's default."""
+    model, declared = find_variant(variant)
+    key = str(declared.lambda_key)
+    same_model = world_model.get("name", DEFAULT_WORLD_MODEL) == model
+    value = world_model.get(key) if same_model else None
+    if value is None:
+        field = world_model_schema(model).model_fields.get(key)
         value = None if field is None else field.default
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-        raise ConfigError(f"preset '{preset}' has no usable world_model.lambda_mi ({value!r}); give λ with --lambda")
+        raise ConfigError(f"preset '{preset}' has no usable world_model.{key} ({value!r}); give λ with --lambda")
     return float(value)
 
 
@@ -268,22 +274,28 @@ def plan_sweep(
     train_command: Sequence[str] = DEFAULT_TRAIN_COMMAND,
 ) -> SweepPlan:
     """Expand the grid into runs. ``lambdas=None`` uses the preset's λ, ``steps=None`` its
-    ``train.steps``. Reads the preset (no plugin needed unless the world model must be switched);
-    bad names, overrides or values raise a one-line :class:`ConfigError`."""
+    ``train.steps``. Reads the preset and the world-model plugins' variants; bad names, overrides
+    or values raise a one-line :class:`ConfigError`."""
     variants = _unique(list(variants))
     if not variants or not seeds:
         raise ConfigError("a sweep needs at least one variant and one seed")
-    check_overrides(overrides, lambdas_given=lambdas is not None)
-    if lambdas is not None and not REGULARISED & set(variants):
-        raise ConfigError("--lambda applies only to the csdreamer variant, which --variants does not include")
+    for variant in variants:
+        find_variant(variant)  # unknown names first, with a did-you-mean
+    swept = [v for v in variants if takes_lambda(v)]
+    lambda_keys = sorted({str(find_variant(v)[1].lambda_key) for v in swept})
+    check_overrides(overrides, lambda_keys if lambdas is not None else ())
+    if lambdas is not None and not swept:
+        with_lambda = ", ".join(v for v in variant_names() if takes_lambda(v))
+        raise ConfigError(f"--lambda applies only to the variants with a regulariser ({with_lambda}), "
+                          "which --variants does not include")
     base = resolve_dict(preset, list(overrides))
     world_model = base.get("world_model") or {}
     if not isinstance(world_model, dict):
         raise ConfigError(f"preset '{preset}': world_model must be a mapping, got {world_model!r}")
     source = "--lambda"
     if lambdas is None:
-        lambdas, source = ([_preset_lambda(preset, world_model)] if REGULARISED & set(variants) else []), "preset"
-    if not lambdas and REGULARISED & set(variants):
+        lambdas, source = ([_preset_lambda(preset, world_model, swept[0])] if swept else []), "preset"
+    if not lambdas and swept:
         raise ConfigError("--lambda needs at least one value")
     if steps is None:
         train = base.get("train") or {}

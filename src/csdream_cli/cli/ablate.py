@@ -40,7 +40,8 @@ from ..analysis.sweep import (
     validate_plan,
     write_sweep_files,
 )
-from ..errors import ConfigError, unknown_name
+from ..config.variants import find_variant
+from ..errors import ConfigError
 from ..launchers import (
     JobState,
     JobStatus,
@@ -76,8 +77,7 @@ def parse_variants(text: str) -> list[str]:
     """``"csdreamer,no_mi"`` -> ``["csdreamer", "no_mi"]``; an unknown name gets a did-you-mean."""
     names = _entries(text, "--variants")
     for name in names:
-        if name not in VARIANTS:
-            raise ConfigError(unknown_name("variant", name, VARIANTS))
+        find_variant(name)
     return list(dict.fromkeys(names))
 
 
@@ -314,7 +314,9 @@ def _log_tail(path: Path, lines: int = 3) -> str:
 @handle_errors
 def ablate(
     preset: str | None = typer.Option(None, "--preset", "-p", help=f"{PRESET_HELP} (not needed with --report)"),
-    variants: str = typer.Option(",".join(VARIANTS), "--variants", help="comma-separated: " + ", ".join(VARIANTS)),
+    variants: str = typer.Option(",".join(VARIANTS), "--variants",
+                                 help="comma-separated variants of the installed world models (csdream plugins list); "
+                                      "the paper's: " + ", ".join(VARIANTS)),
     lambdas: str | None = typer.Option(
         None, "--lambda", "--lambdas",
         help="comma-separated λ values for csdreamer, e.g. 0.1,1,10 (default: the preset's λ)",

@@ -8,13 +8,14 @@ import sys
 import typer
 
 from .. import __version__
-from .common import debug_enabled, err_console, failure_exit_code
-from .plugins import plugins_app
-from .presets import presets_app
 from .ablate import ablate
 from .bench import bench
+from .common import debug_enabled, err_console, failure_exit_code
+from .data import data_app
 from .doctor import doctor
 from .evaluate import evaluate
+from .plugins import plugins_app
+from .presets import presets_app
 from .probe import probe
 from .simulate import simulate
 from .train import train
@@ -48,6 +49,7 @@ def root(
 
 app.add_typer(plugins_app, name="plugins")
 app.add_typer(presets_app, name="presets")
+app.add_typer(data_app, name="data")
 app.command("simulate")(simulate)
 app.command("train")(train)
 app.command("eval")(evaluate)

@@ -6,6 +6,7 @@ import json
 
 import typer
 
+from .. import registry
 from ..errors import ConfigError, did_you_mean
 from ..hardware import PRECISIONS
 from .common import console, handle_errors, set_option
@@ -14,7 +15,10 @@ from .common import console, handle_errors, set_option
 @handle_errors
 def bench(
     preset: str = typer.Option("walker_run_clean", "--preset", "-p", help="preset whose shapes and sizes are benchmarked"),
-    world_model: str = typer.Option("csrssm", "--world-model", help="csrssm | rssm"),
+    world_model: str = typer.Option(
+        "csrssm", "--world-model",
+        help="an installed world model (csrssm, rssm, or a plugin's: csdream plugins list), as its default variant "
+             "at the preset's sizes"),
     precision: str = typer.Option(
         None, "--precision",
         help="auto | fp32 | bf16 (bf16 autocasts where safe; auto: bf16 where the hardware computes it natively, "
@@ -50,8 +54,10 @@ def bench(
     from ..agent.config import COMPILE_MODES
     from ..bench import render, run_benchmark
 
-    if world_model not in ("csrssm", "rssm"):
-        raise ConfigError(f"--world-model '{world_model}' is not csrssm or rssm{did_you_mean(world_model, ('csrssm', 'rssm'))}")
+    models = registry.names("world_model")
+    if world_model not in models:
+        raise ConfigError(f"--world-model '{world_model}' is not an installed world model ({', '.join(models)})"
+                          f"{did_you_mean(world_model, models)}")
     if compile is not None and compile not in COMPILE_MODES:
         raise ConfigError(f"--compile '{compile}' is not off, modules or steps{did_you_mean(compile, COMPILE_MODES)}")
     if precision is not None and precision not in PRECISIONS:

@@ -1,21 +1,7 @@
-"""The base class of every typed config section, built-in or from a plugin."""
+"""``PluginConfig``, the base of every config schema, where plugins import it from (it lives in
+:mod:`csdream_cli.plugin_config`, which imports nothing of csdream's, so that the registry needs
+no part of this package)."""
 
-from __future__ import annotations
+from ..plugin_config import PluginConfig
 
-from pydantic import BaseModel, ConfigDict
-
-
-class PluginConfig(BaseModel):
-    """Base of every config schema: unknown keys are rejected and types are checked strictly.
-
-    Plugin authors subclass this and give every field a default and a ``description``::
-
-        class MySimConfig(PluginConfig):
-            task: str = Field("reach", description="task name")
-            image_size: int = Field(64, ge=16, description="square frame side in pixels")
-
-    Strict mode means ``"3"`` is not accepted for an ``int`` (values given with ``--set`` are
-    parsed as YAML, so ``--set a=3`` is already an int); an int is accepted for a ``float``.
-    """
-
-    model_config = ConfigDict(extra="forbid", strict=True, validate_default=True, frozen=False)
+__all__ = ["PluginConfig"]

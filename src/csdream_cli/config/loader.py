@@ -291,5 +291,20 @@ def resolve_dict(preset: str, overrides: list[str] | tuple[str, ...] = ()) -> di
 
 
 def load_config(preset: str, overrides: list[str] | tuple[str, ...] = ()) -> ResolvedConfig:
-    """Load a preset name or YAML path, apply ``--set`` overrides, and validate everything."""
-    return validate(resolve_dict(preset, overrides), source=preset)
+    """Load a preset name or YAML path, apply ``--set`` overrides, and validate everything; warn
+    about an override that has no effect (:meth:`PluginConfig.unused_settings`)."""
+    cfg = validate(resolve_dict(preset, overrides), source=preset)
+    warn_unused_overrides(cfg, overrides)
+    return cfg
+
+
+def warn_unused_overrides(cfg: ResolvedConfig, overrides: list[str] | tuple[str, ...]) -> None:
+    """One warning per ``--set`` key that its section says has no effect (a key still valid)."""
+    sections = {"world_model": cfg.world_model, "simulator": cfg.simulator, "simulator.distractor": cfg.distractor}
+    for text in overrides:
+        key = ".".join(parse_override(text)[0])
+        prefix, _, field = key.rpartition(".")
+        section = sections.get(prefix)
+        why = section.params.unused_settings().get(field) if section is not None else None
+        if why:
+            warnings.warn(f"--set {key} has no effect: {why}", UserWarning, stacklevel=2)

@@ -1,10 +1,12 @@
-"""The paper's ablation variants as one name: ``csdreamer``, ``no_mi``, ``no_cd`` and ``dreamer``.
+"""Variants: the named settings of the world models that ``ablate`` sweeps and ``bench`` measures.
 
-``csdreamer``, ``no_mi`` and ``no_cd`` are variants of the ``csrssm`` world model; ``dreamer`` is
-the ``rssm`` baseline (DreamerV3). Switching between the two backends maps the task-relevant
-branch's settings onto the baseline's single latent (``s_deter`` <-> ``deter`` ...), so a sweep
-compares models of the same size, and drops what the other backend does not have (the c-branch,
-λ). Works on the merged config dict, before validation.
+Each world-model plugin declares its variants (:class:`csdream_cli.registry.WorldModelPlugin`):
+``csrssm`` has the paper's ``csdreamer``, ``no_mi`` and ``no_cd`` (Sec. 5.3, App. D.3), ``rssm``
+has ``dreamer`` (DreamerV3), and a world model installed with pip brings its own (one named after
+it if it declares none). Switching a config to a variant of another world model maps the size
+settings through the plugins' ``size_keys`` (``s_deter`` <-> ``deter`` ...), so a sweep compares
+models of the same size, and drops what the other model does not have (the c-branch, λ). Works on
+the merged config dict, before validation.
 """
 
 from __future__ import annotations
@@ -12,55 +14,88 @@ from __future__ import annotations
 import copy
 from typing import Any
 
+from .. import registry
 from ..errors import ConfigError, unknown_name
 
-VARIANTS = ("csdreamer", "no_mi", "no_cd", "dreamer")
-#: which variants have the decoupling regulariser (and therefore a λ)
-HAS_LAMBDA = ("csdreamer",)
-
-# csrssm key -> rssm key for the task-relevant branch; other keys are shared by name.
-_S_TO_SINGLE = {
-    "s_stoch": "stoch",
-    "s_classes": "classes",
-    "s_deter": "deter",
-    "s_hidden": "hidden",
-    "beta_dyn_s": "beta_dyn",
-    "beta_rep_s": "beta_rep",
-}
-_CS_ONLY = ("c_stoch", "c_classes", "c_deter", "c_hidden", "beta_dyn_c", "beta_rep_c", "lambda_mi", "variant")
+#: The four models of paper Fig. 7 / Fig. 14, in the order the paper discusses them: what
+#: ``csdream ablate`` runs unless ``--variants`` says otherwise.
+PAPER_VARIANTS: tuple[str, ...] = ("csdreamer", "no_mi", "no_cd", "dreamer")
+#: The world model of a config section without a ``name`` (the schema's default).
+DEFAULT_WORLD_MODEL = "csrssm"
 
 
-def check_variant(name: str) -> str:
-    if name not in VARIANTS:
-        raise ConfigError(unknown_name("variant", name, VARIANTS))
-    return name
+def find_variant(name: str) -> tuple[str, registry.Variant]:
+    """``(world model, variant)`` of a variant name; an unknown one fails with a did-you-mean."""
+    known = registry.world_model_variants()
+    if name not in known:
+        raise ConfigError(unknown_name("variant", name, known))
+    return known[name]
+
+
+def variant_names() -> list[str]:
+    """Every installed variant, the paper's first."""
+    known = registry.world_model_variants()
+    return [v for v in PAPER_VARIANTS if v in known] + [v for v in known if v not in PAPER_VARIANTS]
+
+
+def takes_lambda(name: str) -> bool:
+    """Whether variant ``name`` has a regulariser weight that a sweep's ``--lambda`` sets."""
+    return find_variant(name)[1].lambda_key is not None
+
+
+def fixed_lambda(name: str) -> float | None:
+    """The regulariser weight a variant without a λ axis fixes (0 for ``no_mi``/``no_cd``, which
+    drop the MI term, App. D.3); ``None`` where its world model has no such weight (``dreamer``)."""
+    model, variant = find_variant(name)
+    keys = {v.lambda_key for v in registry.variants_of(registry.get("world_model", model)) if v.lambda_key}
+    for key in sorted(keys):
+        if key in variant.settings:
+            return float(variant.settings[key])
+    return None
+
+
+def map_world_model(section: dict[str, Any], source: str, target: str) -> dict[str, Any]:
+    """A world-model section of plugin ``source`` as plugin ``target``'s keys (``name`` dropped).
+
+    Size keys go through the common names of both plugins' ``size_keys``; a key only ``source``
+    knows is dropped, and a key neither knows is kept, so that validation still names a typo.
+    """
+    if source == target:
+        return {k: v for k, v in section.items() if k != "name"}
+    src, tgt = registry.get("world_model", source), registry.get("world_model", target)
+    to_common = {own: common for common, own in registry.size_keys_of(src).items()}
+    from_common = registry.size_keys_of(tgt)
+    src_fields, tgt_fields = set(src.config.model_fields), set(tgt.config.model_fields)
+    out: dict[str, Any] = {}
+    for key, value in section.items():
+        if key == "name":
+            continue
+        common = to_common.get(key, key)
+        mapped = from_common.get(common, common)
+        if mapped in tgt_fields or key not in src_fields:
+            out[mapped] = value
+    return out
 
 
 def apply_variant(data: dict[str, Any], variant: str, lambda_mi: float | None = None) -> dict[str, Any]:
-    """A copy of the config dict ``data`` set to ``variant`` (and ``lambda_mi`` where it applies)."""
-    check_variant(variant)
-    if lambda_mi is not None and variant not in HAS_LAMBDA:
+    """A copy of the config dict ``data`` set to ``variant`` (and its λ where it has one)."""
+    model, declared = find_variant(variant)
+    if lambda_mi is not None and declared.lambda_key is None:
         raise ConfigError(f"variant '{variant}' has no decoupling regulariser, so λ={lambda_mi} does not apply")
     if lambda_mi is not None and lambda_mi < 0:
         raise ConfigError(f"λ must be >= 0, got {lambda_mi}")
     out = copy.deepcopy(data)
-    wm = dict(out.get("world_model") or {})
-    name = wm.get("name", "csrssm")
-    if variant == "dreamer":
-        if name != "rssm":
-            wm = {_S_TO_SINGLE.get(k, k): v for k, v in wm.items() if k not in _CS_ONLY}
-        wm["name"], wm["variant"] = "rssm", "dreamer"
-    else:
-        if name == "rssm":
-            single_to_s = {v: k for k, v in _S_TO_SINGLE.items()}
-            wm = {single_to_s.get(k, k): v for k, v in wm.items() if k != "variant"}
-        wm["name"], wm["variant"] = "csrssm", variant
-        if lambda_mi is not None:
-            wm["lambda_mi"] = float(lambda_mi)
-    out["world_model"] = wm
+    section = dict(out.get("world_model") or {})
+    mapped = map_world_model(section, str(section.get("name", DEFAULT_WORLD_MODEL)), model)
+    mapped.update(copy.deepcopy(dict(declared.settings)))
+    if lambda_mi is not None and declared.lambda_key is not None:
+        mapped[declared.lambda_key] = float(lambda_mi)
+    out["world_model"] = {"name": model, **mapped}
     return out
 
 
-def variant_of(world_model_name: str, params: Any) -> str:
-    """The variant name of a resolved world-model section."""
-    return "dreamer" if world_model_name == "rssm" else str(getattr(params, "variant", world_model_name))
+def variant_label(name: str) -> str:
+    """A variant's name in reports and legends (``"CsDreamer w/o MI"``); the name itself for a
+    variant no installed world model declares (a report of a sweep copied from elsewhere)."""
+    known = registry.world_model_variants().get(name)
+    return known[1].display if known else name

@@ -148,7 +148,7 @@ def start_local_ray(ray: ModuleType, num_cpus: int | None = None, temp_dir: Path
         os.environ.setdefault(key, value)
     constants = sys.modules.get("ray._private.ray_constants")
     if constants is not None and os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] == "0":
-        constants.ENABLE_RAY_CLUSTER = False  # read when ray was imported; the node address follows it
+        constants.ENABLE_RAY_CLUSTER = False  # type: ignore[attr-defined]  # read at ray import; the node address follows it
     extra: dict[str, Any] = {}
     if temp_dir is not None:
         Path(temp_dir).mkdir(parents=True, exist_ok=True)

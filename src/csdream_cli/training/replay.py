@@ -184,16 +184,6 @@ class Replay:
         self.saved_episodes += 1
         return path
 
-    def discard_open_episode(self) -> None:
-        """Forget the steps of an unfinished episode (used before resuming a fresh episode)."""
-        if self._open_start is None:
-            return
-        n = self._episodes[-1]
-        self._write = (self._write - n) % self.capacity
-        self._size -= n
-        self._episodes.pop()
-        self._open_start, self._open_len = None, 0
-
     # ------------------------------------------------------------------ loading
 
     @staticmethod

@@ -35,7 +35,7 @@ import torch
 from pydantic import Field
 from torch import Tensor, nn
 
-from ..registry import Plugin
+from ..registry import Variant, WorldModelPlugin
 from .base import Batch, WorldModel, WorldModelConfig
 from .blocks import DenseNormAct, output_linear, to_compute_dtype
 from .branch import (
@@ -83,6 +83,16 @@ class CsRSSMConfig(WorldModelConfig):
         description="q_xi (D.2): c_hidden: a linear layer on the detached c-posterior hidden features | "
         "own_trunk: its own Linear+LayerNorm+SiLU layer on sg(h^c, h^s, e_t), then the linear layer",
     )
+
+    def unused_settings(self) -> dict[str, str]:
+        """``lambda_mi`` (unless 0) and ``mi_estimator`` under ``no_mi``/``no_cd``: neither has L_MI (D.3)."""
+        if self.variant == "csdreamer":
+            return {}
+        why = f"variant '{self.variant}' has no L_MI term (Appendix D.3), so λ is 0 and there is no q_xi"
+        unused = {"mi_estimator": why}
+        if self.lambda_mi != 0:
+            unused["lambda_mi"] = why
+        return unused
 
 
 class CsRSSMWorldModel(WorldModel):
@@ -316,9 +326,18 @@ def factory(
     return CsRSSMWorldModel(params, obs_shape, action_space)
 
 
-PLUGIN = Plugin(
+PLUGIN = WorldModelPlugin(
     name="csrssm",
     config=CsRSSMConfig,
     factory=factory,
     description="Collider-structure RSSM (CsDreamer): task-relevant s and task-irrelevant c latents",
+    # the paper's ablations (Sec. 5.3, App. D.3): w/o MI and w/o CD drop L_MI, so their λ is 0
+    variants=(
+        Variant("csdreamer", "CsDreamer", {"variant": "csdreamer"}, lambda_key="lambda_mi"),
+        Variant("no_mi", "CsDreamer w/o MI", {"variant": "no_mi", "lambda_mi": 0.0}),
+        Variant("no_cd", "CsDreamer w/o CD", {"variant": "no_cd", "lambda_mi": 0.0}),
+    ),
+    # the task-relevant branch is what a single-latent RSSM's sizes map onto
+    size_keys={"stoch": "s_stoch", "classes": "s_classes", "deter": "s_deter", "hidden": "s_hidden",
+               "beta_dyn": "beta_dyn_s", "beta_rep": "beta_rep_s"},
 )

@@ -16,7 +16,7 @@ import torch
 from pydantic import Field
 from torch import Tensor
 
-from ..registry import Plugin
+from ..registry import Variant, WorldModelPlugin
 from .base import Batch, WorldModel, WorldModelConfig
 from .branch import (
     LatentBranch,
@@ -148,9 +148,10 @@ def factory(
     return RSSMWorldModel(params, obs_shape, action_space)
 
 
-PLUGIN = Plugin(
+PLUGIN = WorldModelPlugin(
     name="rssm",
     config=RSSMConfig,
     factory=factory,
     description="DreamerV3 RSSM world model (v1, size S): the Dreamer baseline",
+    variants=(Variant("dreamer", "Dreamer", {"variant": "dreamer"}),),
 )

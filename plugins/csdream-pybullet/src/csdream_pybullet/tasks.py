@@ -48,11 +48,6 @@ class LocomotionTask:
     camera_distance: float
     camera_height: float
 
-    @property
-    def can_fall(self) -> bool:
-        """Whether the task ends an episode when the robot falls (leaves its healthy ranges)."""
-        return self.healthy_z is not None or self.healthy_pitch is not None
-
 
 TASKS: dict[str, LocomotionTask] = {
     "hopper": LocomotionTask(
