@@ -277,17 +277,8 @@ def test_a_to_folder_that_cannot_be_made_is_one_line(davis_zip, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["somefile"]
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="running as root: chmod does not stop root (the file-in-path case runs)")
-def test_a_read_only_to_folder_is_one_line_exit_4(davis_zip, tmp_path):
-    locked = tmp_path / "locked"
-    locked.mkdir()
-    locked.chmod(0o555)
-    try:
-        proc = run("davis", "--to", str(locked / "sub"), "--from-archive", str(davis_zip))
-    finally:
-        locked.chmod(0o755)
-    assert proc.returncode == 4 and "permission denied" in proc.stderr and "Traceback" not in proc.stderr
-    assert not list(locked.iterdir())
+# a read-only --to (exit 4, nothing written) is a cell of tests/test_failure_classes.py's matrix,
+# which makes the folder read-only even for root (a read-only bind mount)
 
 
 # --------------------------------------------------------------------------- the downloader itself
