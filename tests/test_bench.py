@@ -151,7 +151,7 @@ def test_the_bench_matrix_script_runs_both_world_models_in_fp32_and_in_bf16_wher
 
 @pytest.mark.cpu_isa
 def test_the_flop_counter_counts_the_observe_loops_packed_products_like_matmuls():
-    from csdream_cli.world_models import sequence_grads
+    from csdream_cli.kernels import sequence_grads
 
     if not sequence_grads._packs(torch.ones(1)):
         pytest.skip("this PyTorch build has no oneDNN linear")

@@ -6,7 +6,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from csdream_cli.world_models.blocks import DenseNormAct, LayerNorm, _LayerNormSiLU, norm_silu
+from csdream_cli.kernels.norm_silu import _LayerNormSiLU, norm_silu
+from csdream_cli.world_models.blocks import DenseNormAct, LayerNorm
 
 
 def _norm(size: int, dtype: torch.dtype = torch.float32) -> LayerNorm:
@@ -102,7 +103,8 @@ def _gru_cell(input_size: int, deter: int):
 def test_under_cpu_autocast_the_fused_gru_runs_the_plain_kernels_and_keeps_less():
     """bf16 Linear output, mixed-dtype LayerNorm, float32 gates and state: the same values and
     gradients as the modules, while keeping only the bf16 Linear output and the state."""
-    from csdream_cli.world_models.blocks import _gru_gates, _LayerNormGRUGates
+    from csdream_cli.kernels.gru_gates import _LayerNormGRUGates
+    from csdream_cli.kernels.gru_gates import gru_gates as _gru_gates
 
     cell = _gru_cell(32, 8)
     x, deter = torch.randn(4, 32, requires_grad=True), torch.randn(4, 8, requires_grad=True)
@@ -191,7 +193,8 @@ def test_a_conv_stack_keeps_one_activation_per_stage_and_gets_the_same_gradients
 
 
 def test_the_fused_gru_cell_matches_the_v1_gates_and_keeps_only_the_linear_output():
-    from csdream_cli.world_models.blocks import _gru_gates, _LayerNormGRUGates
+    from csdream_cli.kernels.gru_gates import _LayerNormGRUGates
+    from csdream_cli.kernels.gru_gates import gru_gates as _gru_gates
 
     cell = _gru_cell(12, 16)
     x, deter = torch.randn(32, 12, requires_grad=True), torch.randn(32, 16, requires_grad=True)

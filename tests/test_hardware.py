@@ -263,7 +263,7 @@ def test_under_the_avx2_limits_onednn_runs_no_avx512_or_amx_kernel():
 
 @pytest.mark.cpu_isa
 def test_the_probe_of_this_host_decides_the_precision_and_the_loops_kernels():
-    from csdream_cli.world_models import sequence_grads
+    from csdream_cli.kernels import sequence_grads
 
     caps = hardware.probe()
     assert resolve_precision("auto", "cpu", caps)[0] == ("bf16" if caps.native_bf16 else "fp32")

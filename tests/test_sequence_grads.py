@@ -19,8 +19,9 @@ from test_world_model_structure import B, T, make_batch, make_cs, make_rssm
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from csdream_cli import hardware
-from csdream_cli.world_models import csrssm, rssm, sequence_grads
-from csdream_cli.world_models.sequence_grads import SequenceWeightGradients, linear
+from csdream_cli.kernels import sequence_grads
+from csdream_cli.kernels.sequence_grads import SequenceWeightGradients, linear
+from csdream_cli.world_models import csrssm, rssm
 
 pytestmark = pytest.mark.cpu_isa  # rerun with oneDNN and ATen held to AVX2 (test_hardware.py)
 

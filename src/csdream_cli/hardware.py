@@ -5,7 +5,7 @@ AVX2, where bf16 arithmetic is emulated (every bf16 matmul and convolution conve
 and back) and a bf16 train step is many times slower than an fp32 one. Everything in csdream that
 depends on the CPU reads one :class:`CpuCapabilities`, from :func:`probe`:
 
-- the observe loop's oneDNN linears on packed weights (:mod:`csdream_cli.world_models.sequence_grads`,
+- the observe loop's oneDNN linears on packed weights (:mod:`csdream_cli.kernels.sequence_grads`,
   :meth:`CpuCapabilities.packed_linear`);
 - ``agent.precision: auto`` (:func:`resolve_precision`): bf16 on CUDA devices that compute it
   natively and on CPUs with native bf16, fp32 otherwise; an explicit ``bf16`` on a CPU without it

@@ -35,7 +35,7 @@ CATEGORIES = ("convolution", "matmul", "no-FLOP ops", "views")
 def register_packed_linear_flops() -> None:
     """Give ``torch.utils.flop_counter`` the FLOPs of oneDNN's linear on a packed weight
     (``mkldnn._linear_pointwise``, the observe loop's per-step products on the CPU, see
-    :mod:`csdream_cli.world_models.sequence_grads`): ``2 * rows * in * out``, as for ``mm``.
+    :mod:`csdream_cli.kernels.sequence_grads`): ``2 * rows * in * out``, as for ``mm``.
     Without it ``FlopCounterMode`` counts those products as zero. Idempotent."""
     packet = getattr(torch.ops.mkldnn, "_linear_pointwise", None)
     if packet is None or packet in flop_registry:

@@ -1,30 +1,27 @@
 """Network building blocks shared by every world model and the actor-critic (DreamerV3 v1).
 
-* :class:`LayerNorm` (eps 1e-3, float32 statistics like v1 ``Norm``) and :func:`norm_silu`, the
-  fused ``SiLU(LayerNorm(x))`` every block uses (it keeps its input for backward, not also the
-  normalised values),
+* :class:`LayerNorm` (eps 1e-3, float32 statistics like v1 ``Norm``); every block applies it as
+  ``SiLU(LayerNorm(x))``,
 * :class:`DenseNormAct`: ``Linear`` without bias + LayerNorm + SiLU, and :class:`MLP` of them,
 * :class:`LayerNormGRUCell`: the v1 GRU (``Linear([h, x] -> 3 deter)`` + LN, ``update - 1`` bias),
-  its LayerNorm and gates fused the same way (backward recomputes them from the Linear's output),
 * :class:`ConvEncoder` / :class:`ConvDecoder`: stride-2 k=4 (transposed) convolutions down to /
-  up from 4x4 (v1 ``minres 4``), channels ``depth * 2**i``; a conv's input is recomputed in
-  backward (:class:`RecomputedConvInputs`),
+  up from 4x4 (v1 ``minres 4``), channels ``depth * 2**i``,
 * the v1 initialisers: truncated normal with fan-avg scaling for hidden layers, uniform with an
   ``outscale`` for output layers (``outscale 0`` = zeros).
-"""
 
+How the blocks save memory and time (exact fused backwards, packed per-step linears) lives in
+:mod:`csdream_cli.kernels`, behind the functions called here.
+"""
 from __future__ import annotations
 
 import itertools
 import math
-from typing import cast
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..errors import ConfigError
-from .sequence_grads import linear
+from ..kernels import RecomputedConvInputs, linear, norm_gru_gates, norm_silu
 
 #: LayerNorm epsilon of DreamerV3 v1 (``jax.nn.standardize(..., epsilon=1e-3)``).
 NORM_EPS = 1e-3
@@ -96,78 +93,6 @@ class LayerNorm(nn.LayerNorm):
         super().__init__(size, eps=eps)
 
 
-class _LayerNormSiLU(torch.autograd.Function):
-    """``silu(layer_norm(x))`` that saves only ``x`` (and the per-row statistics) for backward.
-
-    Unfused, autograd keeps three tensors of ``x``'s size per block: LayerNorm's input, SiLU's
-    input (the normalised values) and SiLU's output (kept by the next layer). Here the normalised
-    values are recomputed in backward from ``x`` (one LayerNorm pass), so two remain, and backward
-    works in a single x-sized buffer.
-    The arithmetic is ATen's own ``native_layer_norm`` / ``silu_backward`` /
-    ``native_layer_norm_backward``, so values and gradients match the unfused modules.
-    """
-
-    @staticmethod
-    def forward(ctx, x: Tensor, weight: Tensor, bias: Tensor, eps: float) -> Tensor:
-        normed, mean, rstd = torch.native_layer_norm(x, (x.shape[-1],), weight, bias, eps)
-        ctx.save_for_backward(x, weight, bias, mean, rstd)
-        ctx.eps = eps
-        return F.silu(normed, inplace=True)
-
-    @staticmethod
-    @torch.autograd.function.once_differentiable
-    def backward(ctx, grad: Tensor):
-        x, weight, bias, mean, rstd = ctx.saved_tensors
-        mask = list(ctx.needs_input_grad[:3])
-        shape = (x.shape[-1],)
-        # One x-sized buffer holds, in turn, the recomputed normalised values and SiLU's backward
-        buffer = torch.native_layer_norm(x, shape, weight, bias, ctx.eps)[0]
-        torch.ops.aten.silu_backward.grad_input(grad.to(buffer.dtype), buffer, grad_input=buffer)
-        if x.device.type != "cpu" or not mask[0]:
-            grad_x, grad_weight, grad_bias = torch.ops.aten.native_layer_norm_backward(
-                buffer, x, shape, mean, rstd, weight, bias, mask
-            )
-        else:
-            # ... and then LayerNorm's input gradient: ATen's CPU kernel finishes reading a row of
-            # the output gradient (for the row's sums and gamma/beta) before writing that row
-            # (tests/test_blocks.py checks the result against the unfused modules). CUDA computes
-            # gamma/beta gradients in a second kernel, after dX, so it gets its own buffer above.
-            # (the out= variant computes all three gradients; unwanted ones are dropped below)
-            grad_x, grad_weight, grad_bias = buffer, torch.empty_like(weight), torch.empty_like(bias)
-            torch.ops.aten.native_layer_norm_backward.out(
-                buffer, x, shape, mean, rstd, weight, bias, [True, True, True],
-                out0=grad_x, out1=grad_weight, out2=grad_bias,
-            )
-        return (grad_x if mask[0] else None, grad_weight if mask[1] else None, grad_bias if mask[2] else None, None)
-
-
-def norm_silu(norm: nn.LayerNorm, x: Tensor) -> Tensor:
-    """``F.silu(norm(x))`` over the last axis, with the memory-saving fused backward.
-
-    Falls back to the two modules where the fused function does not apply (see :func:`_fusable`):
-    under autocast, for mixed dtypes, or when nothing needs a gradient.
-    """
-    if not _fusable(norm, x):
-        return F.silu(norm(x))
-    return _LayerNormSiLU.apply(x, norm.weight, norm.bias, norm.eps)
-
-
-def _fusable(norm: nn.LayerNorm, x: Tensor) -> bool:
-    """:class:`_LayerNormSiLU` applies: gradients are needed, no autocast, one float dtype.
-
-    Under autocast the plain modules run: CUDA autocast puts LayerNorm in float32, and on CPU the
-    fused bf16 path measured slower (5.4 s vs 4.2 s per csrssm bf16 step: ATen's mixed bf16/fp32
-    LayerNorm kernel makes the recomputation cost more than the saved memory traffic).
-    """
-    return (
-        not torch.compiler.is_compiling()  # compiled code: inductor fuses (and recomputes) on its own
-        and not torch.is_autocast_enabled(x.device.type)
-        and torch.is_grad_enabled()
-        and (x.requires_grad or norm.weight.requires_grad)
-        and x.dtype == norm.weight.dtype
-    )
-
-
 class DenseNormAct(nn.Module):
     """``Linear(no bias) -> LayerNorm(eps=1e-3) -> SiLU`` with v1 truncated-normal init."""
 
@@ -204,71 +129,7 @@ class LayerNormGRUCell(nn.Module):
 
     def forward(self, x: Tensor, deter: Tensor) -> Tensor:
         pre = linear(torch.cat([deter.to(x.dtype), x], -1), self.linear.weight)
-        if _gru_fusable(self.norm, pre, deter):
-            return _LayerNormGRUGates.apply(pre, self.norm.weight, self.norm.bias, self.norm.eps, deter)
-        return _gru_gates(self.norm(pre).float(), deter)
-
-
-def _gru_fusable(norm: nn.LayerNorm, pre: Tensor, deter: Tensor) -> bool:
-    """:class:`_LayerNormGRUGates` applies: gradients are needed and either one dtype throughout,
-    or CPU autocast's: a low-precision Linear output with float32 LayerNorm weights and state.
-    (The plain path there is ATen's mixed-dtype LayerNorm, then the gates in float32: the fused
-    function runs exactly those kernels. CUDA autocast runs LayerNorm in float32 instead, so the
-    plain modules stay there.)"""
-    if torch.compiler.is_compiling():  # compiled code: inductor fuses (and recomputes) on its own
-        return False
-    if not (torch.is_grad_enabled() and (pre.requires_grad or norm.weight.requires_grad or deter.requires_grad)):
-        return False
-    if pre.dtype == norm.weight.dtype == deter.dtype:
-        return True
-    return pre.device.type == "cpu" and norm.weight.dtype == deter.dtype == torch.float32 and pre.dtype == torch.bfloat16
-
-
-def _gru_gates(parts: Tensor, deter: Tensor) -> Tensor:
-    """v1 GRU gates on the normalised ``[r, c, u]``: ``h' = u' * tanh(sigmoid(r) * c) + (1 - u') * h``."""
-    reset, cand, update = parts.chunk(3, -1)
-    cand = torch.tanh(torch.sigmoid(reset) * cand)
-    update = torch.sigmoid(update - 1.0)
-    return update * cand + (1.0 - update) * deter
-
-
-class _LayerNormGRUGates(torch.autograd.Function):
-    """LayerNorm + the GRU gates of :class:`LayerNormGRUCell` that save only the Linear's output.
-
-    Unfused, one GRU step keeps ~5x its state size for backward (the normalised gates, each
-    sigmoid/tanh output, the products); 15 imagination steps from 1024 start states made that
-    ~0.5 GB of a size-S behaviour update. Here backward recomputes the normalised values (one
-    LayerNorm pass) and the gates from the Linear's output, then applies the chain rule by hand.
-    """
-
-    @staticmethod
-    def forward(ctx, pre: Tensor, weight: Tensor, bias: Tensor, eps: float, deter: Tensor) -> Tensor:
-        parts, mean, rstd = torch.native_layer_norm(pre, (pre.shape[-1],), weight, bias, eps)
-        ctx.save_for_backward(pre, weight, bias, mean, rstd, deter)
-        ctx.eps = eps
-        return _gru_gates(parts.to(deter.dtype), deter)  # under CPU autocast: bf16 parts, fp32 gates
-
-    @staticmethod
-    @torch.autograd.function.once_differentiable
-    def backward(ctx, grad: Tensor):
-        pre, weight, bias, mean, rstd, deter = ctx.saved_tensors
-        shape = (pre.shape[-1],)
-        parts = torch.native_layer_norm(pre, shape, weight, bias, ctx.eps)[0].to(deter.dtype)
-        r, c, u = parts.chunk(3, -1)
-        reset = torch.sigmoid(r)
-        cand = torch.tanh(reset * c)
-        update = torch.sigmoid(u - 1.0)
-        grad_deter = grad * (1.0 - update)
-        grad_tanh_in = grad * update * (1.0 - cand * cand)  # d h' / d (reset * c)
-        grad_parts = torch.cat([
-            grad_tanh_in * c * reset * (1.0 - reset),  # d / d r
-            grad_tanh_in * reset,  # d / d c
-            grad * (cand - deter) * update * (1.0 - update),  # d / d u
-        ], -1)
-        grad_pre, grad_weight, grad_bias = torch.ops.aten.native_layer_norm_backward(
-            grad_parts.to(pre.dtype), pre, shape, mean, rstd, weight, bias, list(ctx.needs_input_grad[:3])
-        )
-        return grad_pre, grad_weight, grad_bias, None, grad_deter if ctx.needs_input_grad[4] else None
+        return norm_gru_gates(self.norm, pre, deter)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -289,66 +150,6 @@ def check_image_shape(obs_shape: tuple[int, ...]) -> tuple[int, int, int]:
             "accepted: square images whose side is a power of 2 and at least 16 (16, 32, 64, 128, ...)"
         )
     return height, width, channels
-
-
-def _tensor_key(t: Tensor) -> tuple:
-    return (t.data_ptr(), tuple(t.shape), t.stride(), t.dtype)
-
-
-class RecomputedConvInputs:
-    """Within ``with``: a conv's input that is a channel :func:`norm_silu` block's output is not
-    kept for backward; the conv gets it recomputed from the block's input, which the block keeps anyway.
-
-    A conv stack then keeps one activation per stage instead of two (the conv output; its
-    ``SiLU(LayerNorm(.))`` is recomputed once more in backward, ~2 elementwise passes). Implemented
-    with :func:`torch.autograd.graph.saved_tensors_hooks`: every tensor saved inside the block
-    passes ``pack``; the outputs of :meth:`channel_norm_silu` (``silu(layer_norm(x)).permute(0, 3, 1, 2)``)
-    are stored as that recipe, everything else as itself. The recomputation runs the same ATen kernels on the
-    same input, so the conv's gradients are bit-identical to keeping the tensor.
-    """
-
-    def __init__(self) -> None:
-        self._recipes: dict[tuple, tuple[Tensor, Tensor, Tensor, float]] = {}
-        self._hooks = torch.autograd.graph.saved_tensors_hooks(self._pack, self._unpack)
-
-    def __enter__(self) -> RecomputedConvInputs:
-        self._hooks.__enter__()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._hooks.__exit__(*exc)
-        self._recipes.clear()
-
-    def channel_norm_silu(self, norm: nn.Module, x: Tensor) -> Tensor:
-        """SiLU(LayerNorm over the channels) of an NCHW tensor, noted for recomputation when fused."""
-        layer_norm = cast(nn.LayerNorm, norm)  # an item of an nn.ModuleList
-        nhwc = x.permute(0, 2, 3, 1)
-        out = norm_silu(layer_norm, nhwc).permute(0, 3, 1, 2)
-        if _fusable(layer_norm, nhwc):  # the fused block keeps nhwc: the recipe costs no memory
-            self._recipes[_tensor_key(out)] = (nhwc, layer_norm.weight, layer_norm.bias, layer_norm.eps)
-        return out
-
-    def _pack(self, t: Tensor) -> object:
-        # popped: each block output is saved once, by the next conv (and an address reused later
-        # by another tensor of the same shape must not match)
-        recipe = self._recipes.pop(_tensor_key(t), None) if not isinstance(t, nn.Parameter) else None
-        return t if recipe is None else _Recipe(recipe)
-
-    @staticmethod
-    def _unpack(packed: object) -> Tensor:
-        if isinstance(packed, _Recipe):
-            x, weight, bias, eps = packed.recipe
-            with torch.no_grad():
-                normed = torch.native_layer_norm(x, (x.shape[-1],), weight, bias, eps)[0]
-                return F.silu(normed, inplace=True).permute(0, 3, 1, 2)
-        return packed  # type: ignore[return-value]
-
-
-class _Recipe:
-    __slots__ = ("recipe",)
-
-    def __init__(self, recipe: tuple) -> None:
-        self.recipe = recipe
 
 
 class ConvEncoder(nn.Module):

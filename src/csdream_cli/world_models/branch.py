@@ -17,9 +17,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .blocks import DenseNormAct, LayerNorm, LayerNormGRUCell, init_normal_fan_avg_, norm_silu, output_linear
+from ..kernels import linear, norm_silu
+from .blocks import DenseNormAct, LayerNorm, LayerNormGRUCell, init_normal_fan_avg_, output_linear
 from .distributions import mode_one_hot, one_hot_noise, straight_through, unimix_probs
-from .sequence_grads import linear
 
 State = dict[str, Tensor]
 

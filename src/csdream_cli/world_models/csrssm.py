@@ -35,6 +35,7 @@ import torch
 from pydantic import Field
 from torch import Tensor, nn
 
+from ..kernels import SequenceWeightGradients
 from ..registry import Variant, WorldModelPlugin
 from .base import Batch, WorldModel, WorldModelConfig
 from .blocks import DenseNormAct, output_linear, to_compute_dtype
@@ -49,7 +50,6 @@ from .branch import (
     time_steps,
 )
 from .distributions import categorical_entropy, categorical_kl, kl_balance, unimix_logits
-from .sequence_grads import SequenceWeightGradients
 
 #: State keys of the task-irrelevant branch (its branch keys with this prefix).
 C_PREFIX = "c_"

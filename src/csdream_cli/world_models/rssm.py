@@ -16,6 +16,7 @@ import torch
 from pydantic import Field
 from torch import Tensor
 
+from ..kernels import SequenceWeightGradients
 from ..registry import Variant, WorldModelPlugin
 from .base import Batch, WorldModel, WorldModelConfig
 from .branch import (
@@ -29,7 +30,6 @@ from .branch import (
     time_steps,
 )
 from .distributions import categorical_entropy, kl_balance
-from .sequence_grads import SequenceWeightGradients
 
 
 class RSSMConfig(WorldModelConfig):
