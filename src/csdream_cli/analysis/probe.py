@@ -92,8 +92,8 @@ class ProbeData:
 
 def collect(agent: Any, env: Any, episodes: int, seed: int, device: torch.device, progress=None) -> ProbeData:
     """Roll out ``episodes`` evaluation episodes, recording frames and true states."""
+    from ..seeding import episode_seed
     from ..training.evaluate import rollout
-    from ..training.loop import episode_seed
 
     eps = []
     for i in range(episodes):

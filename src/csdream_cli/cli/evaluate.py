@@ -72,10 +72,10 @@ def evaluate(
     from ..config import validate
     from ..media import write_mp4
     from ..rundir import RunDir
+    from ..seeding import command_simulator_seed, episode_seed
     from ..simulators import make as make_simulator
     from ..training.build import load_run
     from ..training.device import resolve_device
-    from ..training.loop import episode_seed
 
     run = RunDir.open(run_dir)
     cfg = validate(run.config_dict())
@@ -88,7 +88,7 @@ def evaluate(
     import torch
 
     torch.manual_seed(seed)  # the latent samples of the filter (and sampled actions): same seed, same returns
-    env = make_simulator(cfg, seed=seed + 1, split="eval" if distractor_split == "eval" else "train")
+    env = make_simulator(cfg, seed=command_simulator_seed(seed, "eval"), split="eval" if distractor_split == "eval" else "train")
     returns, lengths, first = [], [], None
     try:
         with Progress(console=console, transient=True) as progress:

@@ -11,6 +11,7 @@ from rich.table import Table
 
 from ..errors import ConfigError, CsdreamError, did_you_mean
 from ..rundir import RunDir, atomic_write_json
+from ..seeding import command_simulator_seed
 from .common import console, handle_errors
 
 
@@ -63,7 +64,7 @@ def probe(
         longest = getattr(loaded.cfg.simulator.params, "episode_length", None)
         if isinstance(longest, int):  # refuse an impossible --k before collecting anything
             _check_k(k, episodes, longest + 1, test_fraction, "at most ")
-        env = make_simulator(loaded.cfg, seed=seed + 7, split="eval")
+        env = make_simulator(loaded.cfg, seed=command_simulator_seed(seed, "probe"), split="eval")
         try:
             with Progress(console=console, transient=True) as bar:
                 task = bar.add_task("collecting probe episodes", total=episodes)

@@ -53,11 +53,11 @@ def visualize(
     """Write visualize/<step>.png (rows: truth, joint, c only, s only, imagined; labelled) and an MP4 of the rows."""
     from ..analysis.visualize import ROW_NAMES, labelled_grid, reconstruction_rows, side_by_side_frames
     from ..media import write_mp4, write_png
+    from ..seeding import command_simulator_seed, episode_seed
     from ..simulators import make as make_simulator
     from ..training.build import load_run
     from ..training.device import resolve_device
     from ..training.evaluate import rollout
-    from ..training.loop import episode_seed
 
     check_timesteps(timesteps)
     torch_device = resolve_device(device)
@@ -68,7 +68,7 @@ def visualize(
     if bad:
         raise ConfigError(f"--timesteps {','.join(map(str, bad))}: beyond --length {length} "
                           f"(the trajectory has steps 0..{length - 1} at most)")
-    env = make_simulator(loaded.cfg, seed=seed + 11, split="eval")
+    env = make_simulator(loaded.cfg, seed=command_simulator_seed(seed, "visualize"), split="eval")
     try:
         episode = rollout(loaded.agent, env, seed=episode_seed(seed, "visualize", 0), record=True, device=torch_device)
     finally:

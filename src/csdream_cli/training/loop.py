@@ -42,6 +42,7 @@ from rich.console import Console
 from ..config import ResolvedConfig
 from ..errors import CsdreamError, WriteError, resume_fix
 from ..rundir import METRICS, RunDir, atomic_write_json
+from ..seeding import episode_seed, stream
 from ..simulators import make as make_simulator
 from .allocator import keep_freed_memory
 from .build import build_agent
@@ -91,18 +92,6 @@ class Counters:
         """Counters from a checkpoint (fields it lacks keep their defaults)."""
         names = {f.name for f in fields(cls)}
         return cls(**{k: int(v) for k, v in data.items() if k in names})
-
-
-def stream(seed: int, name: str) -> np.random.Generator:
-    """An independent generator for one purpose (``explore``, ``sampler``, ``eval``...)."""
-    key = [ord(ch) for ch in name]
-    return np.random.default_rng(np.random.SeedSequence([seed, *key]))
-
-
-def episode_seed(seed: int, split: str, index: int) -> int:
-    """The reset seed of episode ``index``: resuming continues the same sequence of episodes."""
-    ss = np.random.SeedSequence([seed, index, *[ord(c) for c in split]])
-    return int(ss.generate_state(1)[0] & 0x7FFFFFFF)
 
 
 class Trainer:
