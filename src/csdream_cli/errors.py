@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import difflib
 import errno
+import math
 from collections.abc import Iterable
 
 
@@ -95,3 +96,15 @@ def unknown_name(what: str, name: str, candidates: Iterable[str]) -> str:
     """Format ``unknown <what> 'name' (did you mean ...?); choose from: a, b, c``."""
     cands = sorted(set(candidates))
     return f"unknown {what} '{name}'{did_you_mean(name, cands)}; choose from: {', '.join(cands) or '(none)'}"
+
+
+def non_negative_number(text: str, not_a_number: str, out_of_range: str) -> float:
+    """``float(text)`` if it is a finite number >= 0; else a :class:`ConfigError` with the message
+    for the case (what was given and what would be accepted)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise ConfigError(not_a_number) from None
+    if not math.isfinite(value) or value < 0:
+        raise ConfigError(out_of_range)
+    return value

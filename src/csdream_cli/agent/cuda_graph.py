@@ -32,7 +32,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
-Batch = dict[str, Tensor]
+from ..world_models.base import Batch
 
 
 def _signature(batch: Batch) -> tuple:

@@ -41,7 +41,7 @@ from ..analysis.sweep import (
     write_sweep_files,
 )
 from ..config.variants import find_variant
-from ..errors import ConfigError
+from ..errors import ConfigError, non_negative_number
 from ..launchers import (
     JobState,
     JobStatus,
@@ -83,15 +83,9 @@ def parse_variants(text: str) -> list[str]:
 
 def parse_lambdas(text: str) -> list[float]:
     """``"0.1,1,10"`` -> ``[0.1, 1.0, 10.0]``; each λ must be a finite number >= 0."""
-    values = []
-    for part in _entries(text, "--lambda"):
-        try:
-            value = float(part)
-        except ValueError:
-            raise ConfigError(f"--lambda '{text}': '{part}' is not a number") from None
-        if not math.isfinite(value) or value < 0:
-            raise ConfigError(f"--lambda '{text}': {part} is out of range: λ must be a finite number >= 0")
-        values.append(value)
+    values = [non_negative_number(part, f"--lambda '{text}': '{part}' is not a number",
+                                  f"--lambda '{text}': {part} is out of range: λ must be a finite number >= 0")
+              for part in _entries(text, "--lambda")]
     return list(dict.fromkeys(values))
 
 

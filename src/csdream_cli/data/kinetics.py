@@ -18,7 +18,6 @@ from __future__ import annotations
 import csv
 import fnmatch
 import io
-import math
 import os
 import shutil
 import tempfile
@@ -31,7 +30,7 @@ from typing import Any
 from urllib.parse import urlparse
 
 from ..distractors.video_io import UnreadableVideo
-from ..errors import ConfigError, did_you_mean, unknown_name
+from ..errors import ConfigError, did_you_mean, non_negative_number, unknown_name
 from ..rundir import atomic_write_json, atomic_write_text, read_text
 from .clips import count_frames, cut_clip
 from .download import ByteProgress, check_url, download, new_folder
@@ -151,13 +150,8 @@ def select_clips(rows: list[dict[str, str]], source: Path, label: str, split: st
 
 def _seconds(row: dict[str, str], column: str, source: Path, line: int) -> float:
     value = row.get(column) or ""
-    try:
-        seconds = float(value)
-    except ValueError:
-        raise ConfigError(f"'{source}' line {line}: {column} '{value}' is not a number of seconds") from None
-    if not math.isfinite(seconds) or seconds < 0:
-        raise ConfigError(f"'{source}' line {line}: {column} '{value}' is not a number of seconds")
-    return seconds
+    wrong = f"'{source}' line {line}: {column} '{value}' is not a number of seconds"
+    return non_negative_number(value, wrong, wrong)
 
 
 def fetch_clips(clips: list[Clip], to: Path, url_template: str, jobs: int,

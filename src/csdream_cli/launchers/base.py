@@ -14,7 +14,6 @@ from __future__ import annotations
 import contextlib
 import enum
 import importlib
-import math
 import os
 import shlex
 import shutil
@@ -31,7 +30,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import IO, Any, Protocol
 
-from ..errors import ConfigError, PluginError, RunDirError
+from ..errors import ConfigError, PluginError, RunDirError, non_negative_number
 
 #: Thread-count variables set for each job when several share a machine (unless already set).
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
@@ -160,13 +159,8 @@ def parse_resources(text: str | None) -> dict[str, float]:
         key = key.strip()
         if not sep or not key:
             raise ConfigError(f"--resources '{text}': '{part.strip()}' is not NAME=NUMBER (e.g. num_cpus=1,num_gpus=0)")
-        try:
-            number = float(value)
-        except ValueError:
-            raise ConfigError(f"--resources '{text}': {key}={value.strip()} is not a number") from None
-        if not math.isfinite(number) or number < 0:
-            raise ConfigError(f"--resources '{text}': {key} must be a finite number >= 0")
-        out[key] = number
+        out[key] = non_negative_number(value, f"--resources '{text}': {key}={value.strip()} is not a number",
+                                       f"--resources '{text}': {key} must be a finite number >= 0")
     return out
 
 
