@@ -203,11 +203,8 @@ class WorldModel(nn.Module, abc.ABC):
         """``frames`` split along the first axis into ``cnn_chunk_frames`` pieces.
 
         The CNNs treat frames independently (LayerNorm over channels, no batch statistics), so a
-        pass in chunks gives the same values and gradients. What it changes is memory: the
-        largest buffers of a size-S step ([1024, 32, 32, 32] floats, 134 MB, about ten per step)
-        become four times smaller, and they fragment glibc's heap less: with
-        ``train.keep_freed_memory`` the peak RSS of csrssm fp32 grew 2.52 -> 2.90 GiB over 30 steps
-        as 134 MB holes were split; with 256-frame chunks 2.42 -> 2.56 GiB, at the same speed.
+        pass in chunks gives the same values and gradients; only the largest buffers of a step get
+        smaller (the README's Performance section has what that saves, and how it was measured).
         """
         size = self.config.cnn_chunk_frames
         return frames.split(size) if 0 < size < frames.shape[0] else (frames,)

@@ -225,8 +225,8 @@ class ConvDecoder(nn.Module):
 
         Split from :meth:`upsample` so that a caller running the convolutions over chunks of
         frames (``world_model.cnn_chunk_frames``) can run this matmul over all frames at once:
-        one ``[1024, F] @ [F, 4096]`` GEMM (and one weight gradient) instead of four of 256 rows,
-        which in fp32 took 555 instead of 690 ms forward + backward on a 2-core CPU."""
+        one ``[1024, F] @ [F, 4096]`` GEMM (and one weight gradient) instead of one per chunk
+        (timed in the README's Performance section)."""
         return self.linear(features)
 
     def upsample(self, projected: Tensor) -> Tensor:
