@@ -23,7 +23,8 @@ import yaml
 from pydantic import create_model
 from typer.testing import CliRunner
 
-from csdream_cli.analysis import aggregate, rl_statistics, sweep
+from csdream_cli import sweep
+from csdream_cli.analysis import aggregate, rl_statistics
 from csdream_cli.cli import ablate as ablate_cli
 from csdream_cli.config import resolve_dict
 from csdream_cli.config.base import PluginConfig

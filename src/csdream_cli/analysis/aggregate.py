@@ -41,9 +41,9 @@ import numpy as np
 from ..config.variants import fixed_lambda, takes_lambda, variant_label, variant_names
 from ..errors import RunDirError
 from ..rundir import RunDir, atomic_write_bytes, atomic_write_json, atomic_write_text
+from ..sweep import lambda_tag, read_manifest
 from ..training.logger import read_metrics
 from . import rl_statistics
-from .sweep import lambda_tag, read_manifest
 
 LAST_K = 10
 CONFIDENCE = 0.95

@@ -25,21 +25,6 @@ from rich.markup import escape
 from rich.table import Table
 
 from ..analysis import aggregate
-from ..analysis.sweep import (
-    CONFIGS,
-    DEFAULT_TRAIN_COMMAND,
-    MANIFEST,
-    TRAIN_LOG,
-    VARIANTS,
-    RunSpec,
-    RunState,
-    SweepPlan,
-    check_existing_runs,
-    plan_sweep,
-    run_state,
-    validate_plan,
-    write_sweep_files,
-)
 from ..config.variants import find_variant
 from ..errors import ConfigError, non_negative_number
 from ..launchers import (
@@ -55,6 +40,21 @@ from ..launchers import (
     run_with_retries,
 )
 from ..rundir import check_inside, check_writable, inside
+from ..sweep import (
+    CONFIGS,
+    DEFAULT_TRAIN_COMMAND,
+    MANIFEST,
+    TRAIN_LOG,
+    VARIANTS,
+    RunSpec,
+    RunState,
+    SweepPlan,
+    check_existing_runs,
+    plan_sweep,
+    run_state,
+    validate_plan,
+    write_sweep_files,
+)
 from .common import PRESET_HELP, console, handle_errors, set_option
 
 #: The ``csdream train`` command prefix each run uses (tests point it at a stand-in).

@@ -25,13 +25,13 @@ from typing import Any, Protocol
 
 import yaml
 
-from .. import registry
-from ..config import load_config, resolve_dict
-from ..config.base import PluginConfig
-from ..config.loader import parse_override, read_yaml, validate
-from ..config.resume import describe_refusal, resume_changes
-from ..config.schema import TrainConfig
-from ..config.variants import (
+from . import registry
+from .config import load_config, resolve_dict
+from .config.base import PluginConfig
+from .config.loader import parse_override, read_yaml, validate
+from .config.resume import describe_refusal, resume_changes
+from .config.schema import TrainConfig
+from .config.variants import (
     DEFAULT_WORLD_MODEL,
     PAPER_VARIANTS,
     apply_variant,
@@ -40,10 +40,10 @@ from ..config.variants import (
     takes_lambda,
     variant_names,
 )
-from ..errors import ConfigError, CsdreamError, RunDirError
-from ..launchers import Job
-from ..rundir import RunDir, atomic_write_text
-from ..training.logger import read_metrics
+from .errors import ConfigError, CsdreamError, RunDirError
+from .launchers import Job
+from .rundir import RunDir, atomic_write_text
+from .training.logger import read_metrics
 
 #: The four models of paper Fig. 7 / Fig. 14 (the default of ``--variants``); any variant a
 #: world-model plugin declares can join a sweep (:mod:`csdream_cli.config.variants`).
