@@ -166,6 +166,7 @@ def _load(kind: str, ep: md.EntryPoint) -> Plugin:
 
 
 _CACHE: dict[tuple[str, str], Plugin] = {}
+_VARIANTS: dict[str, tuple[str, Variant]] = {}  # world_model_variants(), once read
 
 
 def get(kind: str, name: str) -> Plugin:
@@ -212,15 +213,20 @@ def list_plugins(kinds: list[str] | None = None) -> list[PluginInfo]:
 
 
 def clear_cache() -> None:
-    """Forget imported plugins (tests that install a plugin distribution call this)."""
+    """Forget imported plugins and their variants (tests that install a plugin distribution call this)."""
     _CACHE.clear()
+    _VARIANTS.clear()
 
 
 def world_model_variants() -> dict[str, tuple[str, Variant]]:
     """Every variant of every importable world-model plugin: ``name -> (world model, variant)``,
     in the order of the world models' names, each one's variants in its declared order. A broken
     plugin is left out here (``csdream plugins list`` shows its error); where two world models
-    declare the same variant name, the first keeps it."""
+    declare the same variant name, the first keeps it. Read once per process (a scan of the
+    installed distributions costs ~25 ms; a sweep plan asks for every run name);
+    :func:`clear_cache` forgets it."""
+    if _VARIANTS:
+        return dict(_VARIANTS)
     found: dict[str, tuple[str, Variant]] = {}
     for model in names("world_model"):
         try:
@@ -229,4 +235,5 @@ def world_model_variants() -> dict[str, tuple[str, Variant]]:
             continue
         for variant in variants_of(plugin):
             found.setdefault(variant.name, (model, variant))
+    _VARIANTS.update(found)
     return found
