@@ -13,6 +13,7 @@ import gymnasium
 import pytest
 import torch
 import yaml
+from agent_checks import train_step_tensors_without_host_sync
 from test_agent import AGENT, B, T, make_batch, same, snapshot
 from test_tssm import DISCRETE, csdream, observe, perturbed, reset_batch, sets
 from tiny_models import BOX, OBS, TINY
@@ -200,18 +201,8 @@ def test_an_agent_train_step_on_atari_like_actions_updates_both_streams():
 
 
 def test_a_train_step_makes_no_host_sync_where_reads_are_not_free(monkeypatch):
-    from test_agent import HostSyncRecorder, record_host_reads
-
-    from csdream_cli.world_models import branch
-
-    agent = Agent(tiny_cstssm(), AGENT, BOX, "cpu")
-    batch = reset_batch()
-    agent.train_step(batch)
-    monkeypatch.setattr(branch, "host_reads_are_free", lambda device: False)  # as on an accelerator
-    reads = record_host_reads(monkeypatch)
-    with HostSyncRecorder() as recorder:
-        tensors = agent._train_step_tensors(batch)
-    assert recorder.ops == [] and reads == [] and "wm/mi_upper_bound" in tensors
+    tensors = train_step_tensors_without_host_sync(Agent(tiny_cstssm(), AGENT, BOX, "cpu"), reset_batch(), monkeypatch)
+    assert "wm/mi_upper_bound" in tensors
 
 
 TINY_CS = ("world_model.s_stoch=4", "world_model.s_classes=4", "world_model.s_deter=16", "world_model.s_hidden=16",

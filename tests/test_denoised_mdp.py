@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 import yaml
+from agent_checks import QUICK, assert_compiled_steps_train_like_eager, csdream, set_args, train_step_tensors_without_host_sync
 from test_agent import AGENT, B, T, make_batch, same, snapshot
 from tiny_models import BOX, OBS, TINY, tiny_world_model
 
@@ -269,61 +269,30 @@ def test_an_agent_train_step_trains_every_group_and_its_metrics_are_finite():
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
 def test_a_train_step_makes_no_host_sync(precision, monkeypatch):
     """The CUDA-graph rule of base.py: loss and imagination read no tensor value on the host."""
-    from test_agent import HostSyncRecorder, record_host_reads
-
-    from csdream_cli.world_models import branch
-
     agent = Agent(tiny_dmdp(), AgentConfig(**{**AGENT.model_dump(), "precision": precision}), BOX, "cpu")
-    batch = make_batch()
-    agent.train_step(batch)
-    monkeypatch.setattr(branch, "host_reads_are_free", lambda device: False)  # as on a GPU
-    reads = record_host_reads(monkeypatch)
-    with HostSyncRecorder() as recorder:
-        tensors = agent._train_step_tensors(batch)
-    assert recorder.ops == [] and reads == [] and {"wm/kl_dyn_z", "wm/reward_y", "actor/loss"} <= tensors.keys()
+    tensors = train_step_tensors_without_host_sync(agent, make_batch(), monkeypatch)
+    assert {"wm/kl_dyn_z", "wm/reward_y", "actor/loss"} <= tensors.keys()
     assert all(torch.isfinite(v).all() for v in tensors.values())
 
 
 @pytest.mark.filterwarnings("ignore::UserWarning")
 def test_compiled_steps_train_like_the_eager_agent_on_the_same_random_stream(monkeypatch):
-    from csdream_cli.agent import compile as compile_module
-
-    monkeypatch.setattr(compile_module, "STEP_BACKEND", "aot_eager")
-    eager = Agent(tiny_dmdp(), AGENT, BOX, "cpu")
-    compiled = Agent(tiny_dmdp(), AgentConfig(**{**AGENT.model_dump(), "compile": "steps"}), BOX, "cpu")
-    assert compiled.compiled == ["world_model._filter", "imagine_step", "critic_loss"]
-    for step, batch in enumerate([make_batch(seed=seed) for seed in (0,)]):
-        torch.manual_seed(step)
-        eager_metrics = eager.train_step(batch)
-        eager_rng = torch.get_rng_state()
-        torch.manual_seed(step)
-        compiled_metrics = compiled.train_step(batch)
-        assert torch.equal(torch.get_rng_state(), eager_rng)  # the compiled steps drew no numbers of their own
-        for key in ("wm/loss", "wm/kl_dyn_y", "wm/kl_dyn_z", "wm/reward", "actor/loss", "critic/loss"):
-            assert compiled_metrics[key] == pytest.approx(eager_metrics[key], rel=1e-4, abs=1e-5), (step, key)
-    for name, value in compiled.world_model.state_dict().items():
-        torch.testing.assert_close(value, eager.world_model.state_dict()[name], rtol=1e-4, atol=1e-5)
+    assert_compiled_steps_train_like_eager(
+        lambda mode: Agent(tiny_dmdp(), AgentConfig(**{**AGENT.model_dump(), "compile": mode}), BOX, "cpu"),
+        [make_batch()], ("wm/loss", "wm/kl_dyn_y", "wm/kl_dyn_z", "wm/reward", "actor/loss", "critic/loss"), monkeypatch)
 
 
 # --------------------------------------------------------------------------- the CLI end to end
 
 TINY_GROUPS = [f"world_model.{k}={v}" for k, v in SIZES.items() if not k.startswith("x_")]
-QUICK = ["agent.compile=off", "train.prefill=40", "train.eval_every=60", "train.checkpoint_every=60",
-         "train.log_every=20", "train.eval_episodes=1", "train.random_baseline_episodes=1"]
-
-
-def _csdream(*args: str) -> subprocess.CompletedProcess:
-    proc = subprocess.run(["csdream", *args], capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, f"csdream {' '.join(args)} failed:\n{proc.stdout}\n{proc.stderr}"
-    return proc
 
 
 @pytest.fixture(scope="module")
 def trained_run(tmp_path_factory) -> Path:
     run = tmp_path_factory.mktemp("runs") / "denoised_mdp"
     sets = ["world_model.name=denoised_mdp", "world_model.variant=denoised_mdp", *TINY_GROUPS, *QUICK]
-    _csdream("train", "--preset", TINY_PRESET, "--run-dir", str(run), "--steps", "100", "--no-progress",
-             *[a for s in sets for a in ("--set", s)])
+    csdream("train", "--preset", TINY_PRESET, "--run-dir", str(run), "--steps", "100", "--no-progress",
+             *set_args(*sets))
     return run
 
 
@@ -333,14 +302,14 @@ def test_train_probe_visualize_and_bench_run_on_denoised_mdp(trained_run):
     rows = [json.loads(line) for line in (trained_run / "metrics.jsonl").read_text().splitlines()]
     assert any("wm/kl_dyn_z" in r for r in rows) and json.loads((trained_run / "run.json").read_text())[
         "status"] == "finished"
-    _csdream("probe", str(trained_run), "--data", str(trained_run), "--last", "2", "--k", "3")
+    csdream("probe", str(trained_run), "--data", str(trained_run), "--last", "2", "--k", "3")
     probe = json.loads((trained_run / "probe" / "r2_100.json").read_text())["results"][0]
     assert -10 < probe["s_r2"] <= 1 and -10 < probe["c_r2"] <= 1  # c: the y and z features
-    _csdream("visualize", str(trained_run), "--length", "20", "--timesteps", "0,5,10,15")
+    csdream("visualize", str(trained_run), "--length", "20", "--timesteps", "0,5,10,15")
     meta = json.loads((trained_run / "visualize" / "100.json").read_text())
     assert meta["rows"][0] == "ground truth" and meta["rows"][2:5] == ["x_only", "y_only", "z_only"]
     assert len(meta["rows"]) == 6 and (trained_run / "visualize" / "100.png").stat().st_size > 0
-    bench = _csdream("bench", "--preset", TINY_PRESET, "--world-model", "denoised_mdp", "--iters", "1", "--warmup",
+    bench = csdream("bench", "--preset", TINY_PRESET, "--world-model", "denoised_mdp", "--iters", "1", "--warmup",
                      "0", "--env-steps", "0", "--replay-steps", "0", "--compile", "off", "--json",
                      *[a for s in TINY_GROUPS for a in ("--set", s)])
     measured = json.loads(bench.stdout.strip().splitlines()[-1])

@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 from pathlib import Path
 
 import pydantic
 import pytest
 import torch
+from agent_checks import QUICK, assert_compiled_steps_train_like_eager, csdream, set_args, train_step_tensors_without_host_sync
 from test_agent import AGENT, B, T, make_batch, same, snapshot
 from tiny_models import BOX, OBS, TINY
 
@@ -216,37 +216,16 @@ def test_an_agent_train_step_updates_every_part_with_finite_metrics():
 def test_a_train_step_reads_no_tensor_on_the_host(monkeypatch):
     """The CUDA-graph rule of the interface: the loss, the decoder schedule and the imagination of
     both branches queue without a sync (checked on the CPU as an accelerator would run it)."""
-    from test_agent import HostSyncRecorder, record_host_reads
-
-    from csdream_cli.world_models import branch
-
-    agent = Agent(tiny_iso_dream(), AGENT, BOX, "cpu")
-    batch = make_batch()
-    agent.train_step(batch)
-    monkeypatch.setattr(branch, "host_reads_are_free", lambda device: False)
-    reads = record_host_reads(monkeypatch)
-    with HostSyncRecorder() as recorder:
-        tensors = agent._train_step_tensors(batch)
-    assert recorder.ops == [] and reads == [] and "wm/inverse_dynamics" in tensors
+    tensors = train_step_tensors_without_host_sync(Agent(tiny_iso_dream(), AGENT, BOX, "cpu"), make_batch(), monkeypatch)
+    assert "wm/inverse_dynamics" in tensors
 
 
 @pytest.mark.filterwarnings("ignore::UserWarning")
 def test_compiled_steps_train_like_the_eager_agent(monkeypatch):
-    from csdream_cli.agent import compile as compile_module
-
-    monkeypatch.setattr(compile_module, "STEP_BACKEND", "aot_eager")
-    results = []
-    for mode in ("off", "steps"):
-        agent = Agent(tiny_iso_dream(), AgentConfig(**{**AGENT.model_dump(), "compile": mode}), BOX, "cpu")
-        torch.manual_seed(3)
-        results.append((agent.train_step(make_batch()), torch.get_rng_state(), agent))
-    (eager, eager_rng, eager_agent), (compiled, compiled_rng, compiled_agent) = results
-    assert compiled_agent.compiled == ["world_model._filter", "imagine_step", "critic_loss"]
-    assert torch.equal(eager_rng, compiled_rng)
-    for key in ("wm/loss", "wm/image", "wm/kl_dyn_free", "wm/inverse_dynamics", "actor/loss", "critic/loss"):
-        assert compiled[key] == pytest.approx(eager[key], rel=1e-4, abs=1e-5), key
-    for name, value in compiled_agent.world_model.state_dict().items():
-        torch.testing.assert_close(value, eager_agent.world_model.state_dict()[name], rtol=1e-4, atol=1e-5)
+    assert_compiled_steps_train_like_eager(
+        lambda mode: Agent(tiny_iso_dream(), AgentConfig(**{**AGENT.model_dump(), "compile": mode}), BOX, "cpu"),
+        [make_batch()], ("wm/loss", "wm/image", "wm/kl_dyn_free", "wm/inverse_dynamics", "actor/loss", "critic/loss"),
+        monkeypatch)
 
 
 def test_carla_rollout_policy_is_a_clear_config_error_and_free_sizes_follow_the_action_branch():
@@ -262,22 +241,14 @@ def test_carla_rollout_policy_is_a_clear_config_error_and_free_sizes_follow_the_
 # --------------------------------------------------------------------------- the command line
 
 FIXTURE = str(Path(__file__).parent / "fixtures" / "tiny_reach2d.yaml")
-QUICK = ["agent.compile=off", "train.prefill=40", "train.eval_every=60", "train.checkpoint_every=60",
-         "train.log_every=20", "train.eval_episodes=1", "train.random_baseline_episodes=1",
-         "world_model.name=iso_dream", "world_model.variant=iso_dream", "world_model.init_frame=4",
+ISO_SETS = ["world_model.name=iso_dream", "world_model.variant=iso_dream", "world_model.init_frame=4",
          "world_model.background_units=8", "world_model.action_step=6", "world_model.free_step=5"]
-
-
-def csdream(*args: str) -> subprocess.CompletedProcess:
-    proc = subprocess.run(["csdream", *args], capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, f"csdream {' '.join(args)}:\n{proc.stdout}\n{proc.stderr}"
-    return proc
 
 
 @pytest.fixture(scope="module")
 def iso_run(tmp_path_factory) -> Path:
     run = tmp_path_factory.mktemp("runs") / "iso"
-    sets = [a for s in QUICK for a in ("--set", s)]
+    sets = set_args(*QUICK, *ISO_SETS)
     csdream("train", "--preset", FIXTURE, "--run-dir", str(run), "--steps", "100", "--no-progress", *sets)
     return run
 

@@ -11,12 +11,12 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from agent_checks import QUICK, assert_compiled_steps_train_like_eager, csdream, set_args, train_step_tensors_without_host_sync
 from test_agent import AGENT, B, T, make_batch, same, snapshot
 from tiny_models import BOX, OBS, TINY
 
@@ -290,38 +290,16 @@ def test_an_agent_train_step_is_finite_and_trains_every_part(when):
 
 
 def test_a_train_step_with_the_inner_loop_first_makes_no_host_sync(monkeypatch):
-    from test_agent import HostSyncRecorder, record_host_reads
-
-    from csdream_cli.world_models import branch
-
-    agent = tia_agent(num_reward_opt_iters=2)
-    batch = make_batch()
-    agent.train_step(batch)
-    monkeypatch.setattr(branch, "host_reads_are_free", lambda device: False)
-    reads = record_host_reads(monkeypatch)
-    with HostSyncRecorder() as recorder:
-        tensors = agent._train_step_tensors(batch)
-    assert recorder.ops == [] and reads == [] and "wm_disen_reward/loss" in tensors
+    tensors = train_step_tensors_without_host_sync(tia_agent(num_reward_opt_iters=2), make_batch(), monkeypatch)
+    assert "wm_disen_reward/loss" in tensors
 
 
 @pytest.mark.filterwarnings("ignore::UserWarning")
 def test_compiled_steps_train_like_the_eager_agent_on_the_same_random_stream(monkeypatch):
-    from csdream_cli.agent import compile as compile_module
-
-    monkeypatch.setattr(compile_module, "STEP_BACKEND", "aot_eager")
-    eager = tia_agent(num_reward_opt_iters=2)
-    compiled = tia_agent(AgentConfig(**{**AGENT.model_dump(), "compile": "steps"}), num_reward_opt_iters=2)
-    assert compiled.compiled == ["world_model._filter", "imagine_step", "critic_loss"]
-    batch = make_batch()
-    torch.manual_seed(4)
-    eager_metrics, eager_rng = eager.train_step(batch), torch.get_rng_state()
-    torch.manual_seed(4)
-    compiled_metrics = compiled.train_step(batch)
-    assert torch.equal(torch.get_rng_state(), eager_rng)
-    for key in ("wm/loss", "wm/image", "wm/disen_reward", "wm_disen_reward/loss", "actor/loss", "critic/loss"):
-        assert compiled_metrics[key] == pytest.approx(eager_metrics[key], rel=1e-4, abs=1e-5), key
-    for name, value in compiled.world_model.state_dict().items():
-        torch.testing.assert_close(value, eager.world_model.state_dict()[name], rtol=1e-4, atol=1e-5)
+    assert_compiled_steps_train_like_eager(
+        lambda mode: tia_agent(AgentConfig(**{**AGENT.model_dump(), "compile": mode}), num_reward_opt_iters=2),
+        [make_batch()], ("wm/loss", "wm/image", "wm/disen_reward", "wm_disen_reward/loss", "actor/loss", "critic/loss"),
+        monkeypatch)
 
 
 def test_visualize_reads_tias_rows_from_the_interface():
@@ -339,23 +317,15 @@ def test_visualize_reads_tias_rows_from_the_interface():
 # --------------------------------------------------------------------------- end to end (subprocesses)
 
 TINY_PRESET = str(Path(__file__).parent / "fixtures" / "tiny_reach2d.yaml")
-QUICK = ["agent.compile=off", "train.prefill=40", "train.eval_every=60", "train.checkpoint_every=60",
-         "train.log_every=20", "train.eval_episodes=1", "train.random_baseline_episodes=1"]
 TIA_SETS = ["world_model.name=tia", "world_model.variant=tia", "world_model.stoch=4", "world_model.classes=4",
             "world_model.deter=16", "world_model.hidden=16"]
-
-
-def _csdream(*args: str) -> subprocess.CompletedProcess:
-    proc = subprocess.run(["csdream", *args], capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, f"csdream {' '.join(args)}:\n{proc.stdout}\n{proc.stderr}"
-    return proc
 
 
 @pytest.fixture(scope="module")
 def tia_run(tmp_path_factory) -> Path:
     run = tmp_path_factory.mktemp("tia") / "run"
-    sets = [a for s in QUICK + TIA_SETS for a in ("--set", s)]
-    _csdream("train", "--preset", TINY_PRESET, "--run-dir", str(run), "--steps", "60", "--no-progress", *sets)
+    sets = set_args(*QUICK, *TIA_SETS)
+    csdream("train", "--preset", TINY_PRESET, "--run-dir", str(run), "--steps", "60", "--no-progress", *sets)
     return run
 
 
@@ -369,17 +339,61 @@ def test_tia_trains_probes_visualizes_and_benches_end_to_end(tia_run):
     assert trained and all(math.isfinite(r["wm/disen_reward"]) for r in trained)
     assert json.loads((tia_run / "run.json").read_text())["status"] == "finished"
 
-    _csdream("probe", str(tia_run), "--data", str(tia_run), "--last", "2", "--k", "3")
+    csdream("probe", str(tia_run), "--data", str(tia_run), "--last", "2", "--k", "3")
     probe = json.loads((tia_run / "probe" / "r2_60.json").read_text())["results"][0]
     assert math.isfinite(probe["s_r2"]) and math.isfinite(probe["c_r2"])  # c: the distractor stream
 
-    _csdream("visualize", str(tia_run), "--length", "20", "--timesteps", "0,5,10")
+    csdream("visualize", str(tia_run), "--length", "20", "--timesteps", "0,5,10")
     meta = json.loads((tia_run / "visualize" / "60.json").read_text())
     assert meta["rows"][0] == "ground truth" and len(meta["rows"]) == 7
     assert {"task", "distractor", "mask", "distractor_only"} <= set(meta["rows"])
 
-    bench = _csdream("bench", "--preset", TINY_PRESET, "--world-model", "tia", "--iters", "1", "--warmup", "0",
+    bench = csdream("bench", "--preset", TINY_PRESET, "--world-model", "tia", "--iters", "1", "--warmup", "0",
                      "--env-steps", "0", "--replay-steps", "0", "--compile", "off", "--json")
     result = json.loads(bench.stdout.strip().splitlines()[-1])
     assert result["world_model"] == "tia" and result["variant"] == "tia" and result["train_step"]["median_s"] > 0
     assert result["parameters"]["world_model.distractor_reward_head"] > 0
+
+
+# --------------------------------------------------------------------------- gradient clipping per model
+
+def test_tias_three_models_are_clip_groups_covering_every_main_parameter():
+    wm = tiny_tia()
+    groups = dict(wm.gradient_clip_groups())
+    assert list(groups) == ["task", "distractor", "decoders"]
+    named = {id(p) for params in groups.values() for p in params}
+    head = {id(p) for p in wm.distractor_reward_head.parameters()}
+    assert named == {id(p) for p in wm.parameters()} - head  # the head has its own Adam
+    assert {id(p) for p in wm.reward_head.parameters()} <= {id(p) for p in groups["task"]}
+    assert tiny_tia(grad_clip_per_model=False).gradient_clip_groups() == ()
+
+
+def _clipped_task_gradients(monkeypatch, **overrides) -> list[torch.Tensor]:
+    """The task model's gradients as the world-model Adam step receives them (after clipping)."""
+    from csdream_cli.agent import optimizers
+
+    agent = tia_agent(grad_clip=1.0, num_reward_opt_iters=1, **overrides)
+    task = [p for p in agent.world_model.parameters() if any(p is q for q in agent.world_model.task_branch.parameters())]
+    seen: list[list[torch.Tensor]] = []
+    step = optimizers.step_unless_skipped
+
+    def recording_step(optimizer, ok):
+        if optimizer is agent.wm_optimizer:
+            seen.append([p.grad.clone() for p in task])
+        step(optimizer, ok)
+
+    monkeypatch.setattr(optimizers, "step_unless_skipped", recording_step)
+    torch.manual_seed(5)
+    agent._world_model_update(make_batch())
+    return seen[0]
+
+
+@pytest.mark.parametrize("per_model", [True, False])
+def test_the_distractors_ascended_reward_term_shrinks_the_task_models_step_only_under_one_global_clip(
+        per_model, monkeypatch):
+    """TIA's code gives each model its own optimiser and clip: the task model's step does not depend
+    on how strongly the distractor model ascends its reward loss (disen_neg_rew_scale)."""
+    strong = _clipped_task_gradients(monkeypatch, grad_clip_per_model=per_model, disen_neg_rew_scale=2e4)
+    none = _clipped_task_gradients(monkeypatch, grad_clip_per_model=per_model, disen_neg_rew_scale=0.0)
+    same_step = all(torch.allclose(a, b, rtol=1e-5, atol=1e-8) for a, b in zip(strong, none))
+    assert same_step is per_model

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 
 import gymnasium
 import pytest
 import torch
 import yaml
+from agent_checks import assert_compiled_steps_train_like_eager, csdream, set_args
 from test_agent import AGENT, B, T, make_batch, same, snapshot
 from tiny_models import BOX, OBS, TINY
 
@@ -178,18 +178,11 @@ def test_an_agent_train_step_updates_the_model_with_finite_metrics(space):
 @pytest.mark.filterwarnings("ignore::UserWarning")
 def test_compiled_imagination_steps_train_exactly_like_eager_ones(monkeypatch):
     from csdream_cli.agent import AgentConfig
-    from csdream_cli.agent import compile as compile_module
 
-    monkeypatch.setattr(compile_module, "STEP_BACKEND", "aot_eager")
-    results = []
-    for mode in ("off", "steps"):
-        agent = Agent(tiny_tssm(), AgentConfig(**{**AGENT.model_dump(), "compile": mode}), BOX, "cpu")
-        torch.manual_seed(3)
-        results.append((agent.train_step(make_batch()), torch.get_rng_state(), agent.compiled))
-    (eager, eager_rng, _), (compiled, compiled_rng, names) = results
-    assert "imagine_step" in names and torch.equal(eager_rng, compiled_rng)  # the step drew none of its noise
-    for key in ("actor/loss", "critic/loss", "return/mean", "imag/reward"):
-        assert compiled[key] == pytest.approx(eager[key], rel=1e-4, abs=1e-5), key
+    _, compiled = assert_compiled_steps_train_like_eager(
+        lambda mode: Agent(tiny_tssm(), AgentConfig(**{**AGENT.model_dump(), "compile": mode}), BOX, "cpu"),
+        [make_batch()], ("actor/loss", "critic/loss", "return/mean", "imag/reward"), monkeypatch, compiled_names=None)
+    assert "imagine_step" in compiled.compiled
 
 
 def test_heads_that_do_not_divide_the_width_are_refused():
@@ -220,14 +213,8 @@ ATARI_QUICK = [
 ]
 
 
-def csdream(*args: str) -> subprocess.CompletedProcess:
-    proc = subprocess.run(["csdream", *args], capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
-    return proc
-
-
 def sets(*overrides: str) -> list[str]:
-    return [a for s in (*ATARI_QUICK, *overrides) for a in ("--set", s)]
+    return set_args(*ATARI_QUICK, *overrides)
 
 
 TINY_TSSM = ("world_model.name=tssm", "world_model.stoch=4", "world_model.classes=4", "world_model.deter=16",

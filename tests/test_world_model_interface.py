@@ -17,6 +17,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from agent_checks import train_step_tensors_without_host_sync
 from test_agent import AGENT, B, T, make_agent, make_batch, same, snapshot
 from tiny_models import BOX, OBS, RSSM_SIZES, TINY, tiny_world_model
 from torch import Tensor, nn
@@ -227,18 +228,7 @@ def test_auxiliary_updates_that_cannot_be_trained_are_plugin_errors():
 
 
 def test_a_train_step_with_an_auxiliary_group_makes_no_host_sync(monkeypatch):
-    from test_agent import HostSyncRecorder, record_host_reads
-
-    from csdream_cli.world_models import branch
-
-    agent = adversarial_agent()
-    batch = make_batch()
-    agent.train_step(batch)
-    monkeypatch.setattr(branch, "host_reads_are_free", lambda device: False)
-    reads = record_host_reads(monkeypatch)
-    with HostSyncRecorder() as recorder:
-        tensors = agent._train_step_tensors(batch)
-    assert recorder.ops == [] and reads == [] and "wm_adversary/loss" in tensors
+    assert "wm_adversary/loss" in train_step_tensors_without_host_sync(adversarial_agent(), make_batch(), monkeypatch)
 
 
 def test_a_captured_train_step_trains_the_auxiliary_group_exactly_like_the_eager_one(monkeypatch, assume_cpu):
@@ -350,3 +340,50 @@ def test_a_model_that_leaves_out_part_of_the_interface_is_a_plugin_error_naming_
                                           r"interface v2 replaced policy_branch and img_step") as info:
         VersionOneModel.factory(rssm.RSSMConfig(), obs_shape=OBS, action_space=BOX)
     assert "\n" not in str(info.value) and "initial" not in str(info.value).split("implement")[1].split("of the")[0]
+
+
+# --------------------------------------------------------------------------- gradient-clip groups
+
+class TwoGroupRSSM(rssm.RSSMWorldModel):
+    """rssm whose encoder is one clip group and everything else another."""
+
+    def gradient_clip_groups(self):
+        encoder = set(map(id, self.encoder.parameters()))
+        return (("encoder", list(self.encoder.parameters())),
+                ("rest", [p for p in self.parameters() if id(p) not in encoder]))
+
+
+def test_each_clip_group_is_clipped_to_its_own_norm_and_the_report_names_them():
+    from csdream_cli.agent.optimizers import optimize
+
+    big, small = nn.Parameter(torch.zeros(3)), nn.Parameter(torch.zeros(2))
+    loss = (big * torch.tensor([300.0, 400.0, 0.0])).sum() + (small * torch.tensor([0.3, 0.4])).sum()
+    sgd = torch.optim.SGD([big, small], lr=1.0)  # the step is minus the clipped gradient
+    metrics = optimize("wm", loss, torch.tensor(True), sgd, [big, small], 1.0, [("big", [big]), ("small", [small])])
+    torch.testing.assert_close(big.detach(), torch.tensor([-0.6, -0.8, 0.0]))  # 500 clipped to 1
+    torch.testing.assert_close(small.detach(), torch.tensor([-0.3, -0.4]))  # 0.5 < 1: untouched by the big one
+    assert metrics["wm/grad_norm_big"].item() == pytest.approx(500.0)
+    assert metrics["wm/grad_norm_small"].item() == pytest.approx(0.5)
+    assert metrics["wm/grad_norm"].item() == pytest.approx(math.hypot(500.0, 0.5))
+
+
+def test_a_model_with_clip_groups_trains_and_reports_each_groups_norm():
+    agent = Agent(build(TwoGroupRSSM), AGENT, BOX, "cpu")
+    metrics = agent.train_step(make_batch())
+    assert metrics["skipped_update"] == 0.0
+    assert math.hypot(metrics["wm/grad_norm_encoder"], metrics["wm/grad_norm_rest"]) == pytest.approx(
+        metrics["wm/grad_norm"], rel=1e-5)
+
+
+@pytest.mark.parametrize("groups, message", [
+    (lambda wm: [("all", list(wm.parameters())[1:])], "leave 1 of its main parameters out"),
+    (lambda wm: [("a", list(wm.parameters())), ("b", list(wm.parameters())[:1])], "'a' and 'b' share a parameter"),
+    (lambda wm: [("a", list(wm.parameters())), ("a", [])], "unique name"),
+    (lambda wm: [("Bad name", list(wm.parameters()))], "unique name"),
+    (lambda wm: [("a", [*wm.parameters(), nn.Parameter(torch.zeros(1))])], "outside the world model's main update"),
+])
+def test_clip_groups_that_do_not_partition_the_main_parameters_are_a_plugin_error(groups, message, monkeypatch):
+    wm = build(rssm.RSSMWorldModel)
+    monkeypatch.setattr(wm, "gradient_clip_groups", lambda: groups(wm))
+    with pytest.raises(PluginError, match=message):
+        Agent(wm, AGENT, BOX, "cpu")

@@ -45,6 +45,7 @@ from .optimizers import (
     adam,
     all_finite,
     auxiliary_optimizers,
+    checked_clip_groups,
     first_nonfinite,
     frozen,
     frozen_parameters,
@@ -157,6 +158,8 @@ class Agent:
         self._auxiliary_parameters = [p for group in self.auxiliary for p in group.parameters]
         grouped = {id(p) for p in self._auxiliary_parameters}
         self._wm_parameters = [p for p in wm.parameters() if id(p) not in grouped]
+        #: the main update's gradient-clip groups (empty: one global clip), see gradient_clip_groups
+        self._wm_clip_groups = checked_clip_groups(wm.gradient_clip_groups(), self._wm_parameters)
         self._actor_parameters = list(self.actor.parameters())
         self._critic_parameters = list(self.critic.parameters())
         self.wm_optimizer = adam(self._wm_parameters, wm.config.lr, wm.config.eps, capturable)
@@ -195,7 +198,7 @@ class Agent:
         metrics = {k: v.detach() for k, v in tensors.items()}
         grad_metrics = optimize(
             "wm", loss, all_finite(metrics.values(), loss.device), self.wm_optimizer, self._wm_parameters,
-            wm.config.grad_clip,
+            wm.config.grad_clip, self._wm_clip_groups,
         )
         metrics.update(grad_metrics)
         self._wm_metric_names = list(metrics)  # all of them gate the step: losses, then the grad norm

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Callable, Iterable, Iterator
+import re
+from collections.abc import Callable, Iterable, Iterator, Sequence
 
 import torch
 from torch import Tensor, nn
@@ -18,6 +19,8 @@ from torch import Tensor, nn
 from ..errors import PluginError
 from ..world_models.base import AuxiliaryUpdate, Batch
 from ..world_models.branch import State
+
+_GROUP_NAME = re.compile(r"[a-z][a-z0-9_]*")
 
 
 @contextlib.contextmanager
@@ -94,18 +97,56 @@ def step_unless_skipped(optimizer: torch.optim.Optimizer, ok: Tensor) -> None:
 
 
 def optimize(
-    name: str, loss: Tensor, finite: Tensor, optimizer: torch.optim.Optimizer, params: list[nn.Parameter], clip: float
+    name: str, loss: Tensor, finite: Tensor, optimizer: torch.optim.Optimizer, params: list[nn.Parameter], clip: float,
+    clip_groups: Sequence[tuple[str, Sequence[nn.Parameter]]] = (),
 ) -> dict[str, Tensor]:
     """Backward, clip ``params`` to global norm ``clip``, and step unless ``finite`` (the loss
     values) or the gradient norm is not finite (decided on the device, see
-    :func:`step_unless_skipped`); returns ``{name/grad_norm: norm}``."""
+    :func:`step_unless_skipped`); returns ``{name/grad_norm: norm}``.
+
+    With ``clip_groups`` (``(group, parameters)`` pairs covering ``params``), each group is clipped
+    to ``clip`` on its own; ``name/grad_norm`` is then the norm over all of them (before clipping)
+    and ``name/grad_norm_<group>`` each group's."""
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
-    norm = torch.nn.utils.clip_grad_norm_(params, clip)
+    metrics: dict[str, Tensor] = {}
+    if clip_groups:
+        norms = [torch.nn.utils.clip_grad_norm_(list(group), clip) for _, group in clip_groups]
+        norm = torch.linalg.vector_norm(torch.stack(norms))
+        metrics.update({f"{name}/grad_norm_{group}": n.detach() for (group, _), n in zip(clip_groups, norms)})
+    else:
+        norm = torch.nn.utils.clip_grad_norm_(params, clip)
     ok = finite & torch.isfinite(norm)
     step_unless_skipped(optimizer, ok)
     optimizer.zero_grad(set_to_none=True)
-    return {f"{name}/grad_norm": norm.detach()}
+    return {f"{name}/grad_norm": norm.detach(), **metrics}
+
+
+def checked_clip_groups(groups: Iterable[tuple[str, Sequence[nn.Parameter]]],
+                        params: list[nn.Parameter]) -> list[tuple[str, list[nn.Parameter]]]:
+    """A world model's :meth:`~csdream_cli.world_models.base.WorldModel.gradient_clip_groups`,
+    checked: valid distinct names, and together exactly ``params`` (its main parameters), each
+    once; else a :class:`~csdream_cli.errors.PluginError` naming the problem."""
+    checked = [(name, list(group)) for name, group in groups]
+    if not checked:
+        return []
+    wanted = {id(p) for p in params}
+    seen: dict[int, str] = {}
+    for name, group in checked:
+        if not _GROUP_NAME.fullmatch(name) or sum(other == name for other, _ in checked) > 1:
+            raise PluginError(f"gradient clip group '{name}' of the world model needs a unique name of "
+                              "lower-case letters, digits and underscores")
+        for param in group:
+            if id(param) not in wanted:
+                raise PluginError(f"gradient clip group '{name}' has a parameter outside the world model's main "
+                                  "update (an auxiliary group's, or not the model's)")
+            if id(param) in seen:
+                raise PluginError(f"gradient clip groups '{seen[id(param)]}' and '{name}' share a parameter")
+            seen[id(param)] = name
+    if len(seen) != len(wanted):
+        raise PluginError(f"the world model's gradient clip groups leave {len(wanted) - len(seen)} of its main "
+                          "parameters out; every one must be in a group")
+    return checked
 
 
 class AuxiliaryOptimizer:

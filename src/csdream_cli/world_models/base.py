@@ -288,6 +288,15 @@ class WorldModel(nn.Module, abc.ABC):
         agent asks once, after moving the model to its device. None by default."""
         return ()
 
+    def gradient_clip_groups(self) -> Sequence[tuple[str, Sequence[nn.Parameter]]]:
+        """``(name, parameters)`` groups whose gradients the main world-model update clips each to
+        its own global norm ``config.grad_clip`` (TIA's code gives each of its models its own
+        optimiser and clip, so one model's large gradient does not shrink the other's). They must
+        cover every main parameter (those in no :meth:`auxiliary_updates` group) exactly once;
+        the agent reports ``wm/grad_norm_<name>`` for each. None (the default): one global clip
+        over all main parameters, as DreamerV3."""
+        return ()
+
     def compile_steps(self, compile_step: Callable[[Callable], Callable]) -> list[str]:
         """``agent.compile: steps``: have the model's time loops run ``compile_step(f)`` (a
         compiled ``f``) for the function ``f`` one of their steps runs (the loops stay Python);

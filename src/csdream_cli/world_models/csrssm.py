@@ -258,26 +258,33 @@ class CsRSSMWorldModel(FilteringWorldModel, PolicyBranchImagination, ElboWorldMo
 
     def latent_losses(self, embed: Tensor, batch: Batch) -> tuple[State, LossTerms, dict[str, Tensor]]:
         """Both branches' KL terms of Eq. 4 balanced as Eq. 9-10, plus ``lambda L_MI`` (Eq. 5-6)."""
-        cfg = self.config
         post, prior, c_hidden = self.observe_with_hidden(embed, batch["action"], batch["is_first"])
-        dyn_s, rep_s = kl_balance(post["logit"], prior["logit"], cfg.kl_free)
-        dyn_c, rep_c = kl_balance(post["c_logit"], prior["c_logit"], cfg.kl_free)
-        terms = {
-            "wm/kl_dyn_s": (cfg.beta_dyn_s, dyn_s),
-            "wm/kl_rep_s": (cfg.beta_rep_s, rep_s),
-            "wm/kl_dyn_c": (cfg.beta_dyn_c, dyn_c),
-            "wm/kl_rep_c": (cfg.beta_rep_c, rep_c),
-        }
+        terms, metrics = collider_kl_terms(self.config, post, prior)
         if self.variational_estimator is not None:
             q_input = self.variational_input(post, c_hidden, embed)
             terms["wm/mi_upper_bound"] = (self.mi_weight, self.mi_upper_bound(post["logit"], q_input))
-        with torch.no_grad():
-            metrics = {
-                "wm/prior_entropy": categorical_entropy(prior["logit"]).mean(),
-                "wm/c_post_entropy": categorical_entropy(post["c_logit"]).mean(),
-                "wm/c_prior_entropy": categorical_entropy(prior["c_logit"]).mean(),
-            }
         return post, terms, metrics
+
+
+def collider_kl_terms(cfg: CsRSSMConfig, post: State, prior: State) -> tuple[LossTerms, dict[str, Tensor]]:
+    """The s- and c-branch KL terms of Eq. 4, each balanced as Eq. 9-10 (``beta_dyn``/``beta_rep``
+    per branch, free bits ``kl_free``), and the entropies that watch them (no gradient); shared
+    by CsRSSM and CsTSSM (App. E.7), whose states carry ``logit`` (s) and ``c_logit`` (c)."""
+    dyn_s, rep_s = kl_balance(post["logit"], prior["logit"], cfg.kl_free)
+    dyn_c, rep_c = kl_balance(post["c_logit"], prior["c_logit"], cfg.kl_free)
+    terms = {
+        "wm/kl_dyn_s": (cfg.beta_dyn_s, dyn_s),
+        "wm/kl_rep_s": (cfg.beta_rep_s, rep_s),
+        "wm/kl_dyn_c": (cfg.beta_dyn_c, dyn_c),
+        "wm/kl_rep_c": (cfg.beta_rep_c, rep_c),
+    }
+    with torch.no_grad():
+        metrics = {
+            "wm/prior_entropy": categorical_entropy(prior["logit"]).mean(),
+            "wm/c_post_entropy": categorical_entropy(post["c_logit"]).mean(),
+            "wm/c_prior_entropy": categorical_entropy(prior["c_logit"]).mean(),
+        }
+    return terms, metrics
 
 
 #: Build the CsRSSM world model: ``factory(params, *, obs_shape, action_space)``.

@@ -36,8 +36,8 @@ from .base import TERMINAL_KEY, Batch, Noise, flatten_batch
 from .blocks import DenseNormAct, output_linear, to_compute_dtype
 from .branch import State
 from .csrssm import PLUGIN as CSRSSM_PLUGIN
-from .csrssm import CsRSSMConfig
-from .distributions import categorical_entropy, categorical_kl, kl_balance, one_hot_noise, straight_through, unimix_logits
+from .csrssm import CsRSSMConfig, collider_kl_terms
+from .distributions import categorical_kl, one_hot_noise, straight_through, unimix_logits
 from .elbo import ElboWorldModel, LossTerms
 from .transformer import STREAM_KEYS, LatentHead, TransformerStream, width_problem
 from .tssm import TransformerFields, step_noises
@@ -217,24 +217,10 @@ class CsTSSMWorldModel(ElboWorldModel):
 
     def latent_losses(self, embed: Tensor, batch: Batch) -> tuple[State, LossTerms, dict[str, Tensor]]:
         """Both streams' KL terms of Eq. 4 balanced as Eq. 9-10, plus ``lambda L_MI`` (Eq. 5-6)."""
-        cfg = self.config
         post, prior, c_hidden = self.observe_with_hidden(embed, batch["action"], batch["is_first"])
-        dyn_s, rep_s = kl_balance(post["logit"], prior["logit"], cfg.kl_free)
-        dyn_c, rep_c = kl_balance(post["c_logit"], prior["c_logit"], cfg.kl_free)
-        terms = {
-            "wm/kl_dyn_s": (cfg.beta_dyn_s, dyn_s),
-            "wm/kl_rep_s": (cfg.beta_rep_s, rep_s),
-            "wm/kl_dyn_c": (cfg.beta_dyn_c, dyn_c),
-            "wm/kl_rep_c": (cfg.beta_rep_c, rep_c),
-        }
+        terms, metrics = collider_kl_terms(self.config, post, prior)
         if self.variational_estimator is not None:
             terms["wm/mi_upper_bound"] = (self.mi_weight, self.mi_upper_bound(post["logit"], c_hidden, embed))
-        with torch.no_grad():
-            metrics = {
-                "wm/prior_entropy": categorical_entropy(prior["logit"]).mean(),
-                "wm/c_post_entropy": categorical_entropy(post["c_logit"]).mean(),
-                "wm/c_prior_entropy": categorical_entropy(prior["c_logit"]).mean(),
-            }
         return post, terms, metrics
 
 

@@ -53,9 +53,11 @@ Changed (DreamerV3 backbone), with the reason:
   2e4 is TIA's number, not a tuned one for this backbone;
 * ``pcont`` (off on DMC, scale 10) -> DreamerV3's continuation head, weight ``cont_scale`` 1;
 * TIA's three Adams (model, distractor, decoders; lr 6e-4, each clipped at 100) -> the agent's one
-  world-model Adam (lr 1e-4, eps 1e-8, one global clip 1000) over the sum of both models' losses:
-  each model's parameters get the gradients TIA's optimisers gave them; the decoders get the joint
-  image gradient once where TIA's ``decode_loss`` counted it twice (a constant factor Adam removes);
+  world-model Adam (lr 1e-4, eps 1e-8) over the sum of both models' losses, with TIA's three groups
+  each clipped on its own to DreamerV3's 1000 (:meth:`TIAWorldModel.gradient_clip_groups`;
+  ``grad_clip_per_model: false`` clips them together): each model's parameters get the gradients
+  TIA's optimisers gave them; the decoders get the joint image gradient once where TIA's
+  ``decode_loss`` counted it twice (a constant factor Adam removes);
 * Dreamer v1 CNNs (ReLU, depth 26, kernels 4/5-6) -> DreamerV3's (LayerNorm + SiLU, depth 32).
 
 Per-task weights: TIA's paper tunes ``disen_neg_rew_scale`` and ``disen_rec_scale`` per task; its
@@ -114,6 +116,12 @@ class TIAConfig(WorldModelConfig):
     disen_reward_lr: float = Field(6e-4, gt=0.0, description="Adam learning rate of the distractor reward head")
     disen_reward_eps: float = Field(1e-7, gt=0.0, description="Adam epsilon of the distractor reward head")
     disen_reward_grad_clip: float = Field(100.0, gt=0.0, description="gradient clip of the distractor reward head")
+    grad_clip_per_model: bool = Field(
+        True, description="clip the task model, the distractor model and the mask decoders each to grad_clip on "
+        "its own (TIA's code: three optimisers, each with its clip) | false: one global clip over all of them "
+        "(DreamerV3's one world-model optimiser), where the distractor's ascended reward term, weighted 2e4, "
+        "dominates the norm and shrinks the task model's step",
+    )
     reward_opt_when: Literal["before", "after"] = Field(
         "before", description="before: the head's inner loop on this batch precedes the model's loss (TIA's "
         "order; one extra no-grad distractor pass) | after: on the main loss's posterior, for the next update",
@@ -305,6 +313,22 @@ class TIAWorldModel(FilteringWorldModel, PolicyBranchImagination):
         return total, metrics, {k: v.detach() for k, v in post.items()}
 
     # ------------------------------------------------------------------ reward dissociation
+
+    def gradient_clip_groups(self) -> Sequence[tuple[str, Sequence[torch.nn.Parameter]]]:
+        """TIA's three optimisers' groups (``SeparationDreamer._build_model``), each clipped on its
+        own: ``task`` (encoder, RSSM, reward and continuation heads: ``model_modules``),
+        ``distractor`` (encoder, RSSM, distractor-only decoder: ``disen_modules``) and ``decoders``
+        (both mask decoders and their mixer: ``_joint_decode``). ``grad_clip_per_model: false``:
+        none, one global clip."""
+        if not self.config.grad_clip_per_model:
+            return ()
+
+        def params(*modules: torch.nn.Module) -> list[torch.nn.Parameter]:
+            return [p for m in modules for p in m.parameters()]
+
+        return (("task", params(self.task_encoder, self.task_branch, self.reward_head, self.cont_head)),
+                ("distractor", params(self.distractor_encoder, self.distractor_branch, self.distractor_only_decoder)),
+                ("decoders", params(self.mask_decoder)))
 
     def auxiliary_updates(self) -> Sequence[AuxiliaryUpdate]:
         """The distractor reward head, trained to its optimum by its own Adam (TIA
