@@ -397,3 +397,49 @@ def test_the_distractors_ascended_reward_term_shrinks_the_task_models_step_only_
     none = _clipped_task_gradients(monkeypatch, grad_clip_per_model=per_model, disen_neg_rew_scale=0.0)
     same_step = all(torch.allclose(a, b, rtol=1e-5, atol=1e-8) for a, b in zip(strong, none))
     assert same_step is per_model
+
+
+# --------------------------------------------------------------------------- TIA's Atari continuation adversary
+
+def test_on_dmc_tia_has_no_continuation_adversary():
+    agent = tia_agent()
+    assert agent.world_model.distractor_cont_head is None and [g.update.name for g in agent.auxiliary] == ["disen_reward"]
+
+
+def test_the_atari_continuation_adversary_is_trained_by_its_own_optimiser_before_the_model():
+    agent = tia_agent(disen_neg_cont_scale=2000.0, num_reward_opt_iters=3)
+    wm = agent.world_model
+    assert [(g.update.name, g.update.when, g.update.iterations) for g in agent.auxiliary] == [
+        ("disen_reward", "before", 3), ("disen_cont", "before", 3)]
+    head = snapshot(wm.distractor_cont_head)
+    assert not {id(p) for p in wm.distractor_cont_head.parameters()} & {
+        id(p) for p in agent.wm_optimizer.param_groups[0]["params"]}
+    metrics = agent.train_step(make_batch())
+    assert not same(head, snapshot(wm.distractor_cont_head))
+    assert {"wm/disen_cont", "wm_disen_cont/loss", "wm_disen_cont/grad_norm"} <= metrics.keys()
+    assert agent.counters["wm_disen_cont_updates"] == 1
+
+
+def test_tias_distractor_model_ascends_the_continuation_heads_loss():
+    """``- disen_neg_cont_scale NLL(cont | distractor)`` in the main loss: its gradient on the
+    distractor model is the loss without it minus the weight times that NLL's gradient."""
+    batch = make_batch()
+    grads, nll = {}, None
+    flat = lambda gs, ps: torch.cat([(g if g is not None else torch.zeros_like(p)).flatten() for g, p in zip(gs, ps)])  # noqa: E731
+    for weight in (2000.0, 0.0):
+        wm = tiny_tia(disen_neg_cont_scale=weight)  # the same weights: the head is built after every other part
+        params = [p for m in distractor_modules(wm) for p in m.parameters()]
+        frozen = list(wm.distractor_reward_head.parameters()) + (
+            list(wm.distractor_cont_head.parameters()) if weight else [])
+        with frozen_parameters(frozen):
+            torch.manual_seed(3)
+            loss, _, _ = wm.loss(batch)
+            grads[weight] = flat(torch.autograd.grad(loss, params, allow_unused=True), params)
+            if weight:
+                torch.manual_seed(3)
+                post, _ = wm.observe(wm.encode(batch["image"]), batch["action"], batch["is_first"])
+                target = 1.0 - batch["is_terminal"].float()
+                cont_nll = -wm.distractor_cont(wm.task_irrelevant_features(post)).log_prob(target).mean()
+                nll = flat(torch.autograd.grad(cont_nll, params, allow_unused=True), params)
+    assert nll is not None and nll.norm() > 0
+    torch.testing.assert_close(grads[2000.0], grads[0.0] - 2000.0 * nll, rtol=1e-4, atol=1e-3)

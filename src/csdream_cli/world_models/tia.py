@@ -61,8 +61,12 @@ Changed (DreamerV3 backbone), with the reason:
 * Dreamer v1 CNNs (ReLU, depth 26, kernels 4/5-6) -> DreamerV3's (LayerNorm + SiLU, depth 32).
 
 Per-task weights: TIA's paper tunes ``disen_neg_rew_scale`` and ``disen_rec_scale`` per task; its
-public code has the single DMC setting above (2e4, 1.5), which is the default here. Atari's
-adversarial continuation head (``disen_discount_scale``) is not part of the DMC method.
+public code has the single DMC setting above (2e4, 1.5), which is the default here. TIA's Atari
+code (DreamerV2, ``DreamerV2/configs.yaml`` ``atari``) adds an adversarial continuation head
+(:mod:`.tia_dissociation`); its settings: ``--set world_model.disen_neg_rew_scale=2000 --set
+world_model.disen_neg_cont_scale=2000 --set world_model.disen_rec_scale=1.0 --set
+world_model.disen_cnn_depth=16``. There TIA's two optimisers share the joint decoder (both update
+it); here the decoders are one clip group of the one Adam, as on DMC.
 """
 
 from __future__ import annotations
@@ -76,13 +80,14 @@ from pydantic import Field
 from torch import Tensor
 
 from ..registry import Variant, WorldModelPlugin
-from .base import AuxiliaryUpdate, Batch, WorldModelConfig
+from .base import Batch, WorldModelConfig
 from .blocks import ConvDecoder, ConvEncoder, to_compute_dtype
-from .branch import LatentBranch, State, expand_state, observe_steps, reset_where_first, time_steps
+from .branch import LatentBranch, State, reset_where_first
 from .distributions import Bernoulli, TwoHot, categorical_entropy, kl_balance
 from .filtering import FilteringWorldModel
 from .heads import BernoulliHead, TwoHotHead
 from .imagination import PolicyBranchImagination
+from .tia_dissociation import RewardDissociation
 from .tia_parts import MaskDecoderEnsemble, OwnEmbeddingTrunk
 
 #: State keys of the distractor branch (its branch keys with this prefix).
@@ -112,7 +117,12 @@ class TIAConfig(WorldModelConfig):
         2e4, ge=0.0, description="weight of the distractor's reward NLL, ascended (TIA DMC tia.yaml 2e4, "
         "Atari 2000; the paper tunes it per task)",
     )
-    num_reward_opt_iters: int = Field(20, ge=1, description="Adam steps of the distractor reward head per update")
+    disen_neg_cont_scale: float = Field(
+        0.0, ge=0.0, description="weight of the distractor's continuation NLL, ascended through an adversarial "
+        "continuation head trained like the reward head (TIA Atari disen_discount_scale 2000; 0: no such head, "
+        "TIA's DMC setting)",
+    )
+    num_reward_opt_iters: int = Field(20, ge=1, description="Adam steps of each adversarial head per update")
     disen_reward_lr: float = Field(6e-4, gt=0.0, description="Adam learning rate of the distractor reward head")
     disen_reward_eps: float = Field(1e-7, gt=0.0, description="Adam epsilon of the distractor reward head")
     disen_reward_grad_clip: float = Field(100.0, gt=0.0, description="gradient clip of the distractor reward head")
@@ -128,7 +138,7 @@ class TIAConfig(WorldModelConfig):
     )
 
 
-class TIAWorldModel(FilteringWorldModel, PolicyBranchImagination):
+class TIAWorldModel(RewardDissociation, FilteringWorldModel, PolicyBranchImagination):
     """TIA (module docstring; interface in :mod:`.base`, observe loop in :mod:`.filtering`,
     imagination in the task branch by :mod:`.imagination`)."""
 
@@ -153,10 +163,7 @@ class TIAWorldModel(FilteringWorldModel, PolicyBranchImagination):
         self.distractor_only_decoder = ConvDecoder(distractor_size, self.obs_shape, disen_depth)
         self.reward_head = TwoHotHead(task_size, cfg.mlp_units, cfg.mlp_layers, cfg.reward_bins, 0.0)
         self.cont_head = BernoulliHead(task_size, cfg.mlp_units, cfg.mlp_layers, 1.0)
-        self.distractor_reward_head = TwoHotHead(distractor_size, cfg.mlp_units, cfg.mlp_layers, cfg.reward_bins, 0.0)
-        #: ``reward_opt_when: before``: the inner loop's calls so far and its detached features
-        self._inner_calls = 0
-        self._inner_features: Tensor | None = None
+        self._build_adversaries(distractor_size)
 
     def _branch(self, stoch: int, classes: int, deter: int, hidden: int, start: int, stop: int) -> LatentBranch:
         """A DreamerV3 RSSM branch reading the action and embedding columns ``[start, stop)``."""
@@ -241,10 +248,6 @@ class TIAWorldModel(FilteringWorldModel, PolicyBranchImagination):
         """The continuation ``p(x_t | h^+_t, z^+_t)``, from the task features."""
         return self.cont_head(features)
 
-    def distractor_reward(self, features: Tensor) -> TwoHot:
-        """The adversary's reward ``p(r_t | h^-_t, z^-_t)`` from distractor features (Sec. 4.3)."""
-        return self.distractor_reward_head(features)
-
     # ------------------------------------------------------------------ loss
 
     def _image_errors(self, task: Tensor, distractor: Tensor, image: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -271,7 +274,8 @@ class TIAWorldModel(FilteringWorldModel, PolicyBranchImagination):
         """Both models' losses summed (TIA ``model_loss + model_loss_disen``, Sec. 4.4):
 
         ``L = KL^+ + image(joint) + reward^+ + cont^+ + disen_kl_scale KL^- + disen_rec_scale
-        image(distractor only) - disen_neg_rew_scale NLL(r | distractor features)``, each KL
+        image(distractor only) - disen_neg_rew_scale NLL(r | distractor features)
+        [- disen_neg_cont_scale NLL(cont | distractor features), Atari]``, each KL
         balanced as DreamerV3, averaged over batch and time. The distractor reward head is frozen
         here (an auxiliary group), so its NLL is ascended by the distractor model only.
 
@@ -296,7 +300,7 @@ class TIAWorldModel(FilteringWorldModel, PolicyBranchImagination):
             "wm/disen_kl_dyn": (cfg.disen_kl_scale * cfg.beta_dyn, d_dyn),
             "wm/disen_kl_rep": (cfg.disen_kl_scale * cfg.beta_rep, d_rep),
             "wm/disen_only_image": (cfg.disen_rec_scale, only_error),
-            "wm/disen_reward": (-cfg.disen_neg_rew_scale, -self.distractor_reward(distractor).log_prob(reward)),
+            **self.adversarial_terms(distractor, batch),
         }
         means = {name: value.mean() for name, (_, value) in terms.items()}
         total = torch.stack([terms[name][0] * mean for name, mean in means.items()]).sum()
@@ -329,52 +333,6 @@ class TIAWorldModel(FilteringWorldModel, PolicyBranchImagination):
         return (("task", params(self.task_encoder, self.task_branch, self.reward_head, self.cont_head)),
                 ("distractor", params(self.distractor_encoder, self.distractor_branch, self.distractor_only_decoder)),
                 ("decoders", params(self.mask_decoder)))
-
-    def auxiliary_updates(self) -> Sequence[AuxiliaryUpdate]:
-        """The distractor reward head, trained to its optimum by its own Adam (TIA
-        ``_disen_reward_opt``, ``num_reward_opt_iters`` steps per update)."""
-        cfg = self.config
-        return (AuxiliaryUpdate(
-            "disen_reward", tuple(self.distractor_reward_head.parameters()), self.distractor_reward_loss,
-            lr=cfg.disen_reward_lr, eps=cfg.disen_reward_eps, grad_clip=cfg.disen_reward_grad_clip,
-            iterations=cfg.num_reward_opt_iters, when=cfg.reward_opt_when,
-        ),)
-
-    def distractor_reward_loss(self, batch: Batch, post: State | None) -> tuple[Tensor, dict[str, Tensor]]:
-        """The head's reward NLL on detached distractor features (TIA ``reward_loss_disen`` on
-        ``stop_gradient(feat_disen)``): of ``post`` (``after``), or of this batch's distractor
-        posterior, inferred once per inner loop (``before``)."""
-        if post is not None:
-            features = self.task_irrelevant_features(post).detach()
-        else:
-            if self._inner_calls % self.config.num_reward_opt_iters == 0 or self._inner_features is None:
-                self._inner_features = self.distractor_features(batch)
-            self._inner_calls += 1
-            features = self._inner_features
-        return -self.distractor_reward(features).log_prob(batch["reward"]).mean(), {}
-
-    @torch.no_grad()
-    def distractor_features(self, batch: Batch) -> Tensor:
-        """The distractor stream's posterior features ``[B, T, F]`` of a batch (the distractor
-        encoder and RSSM alone, no gradient; the same filtering as :meth:`_filter`)."""
-        branch = self.distractor_branch
-        image = batch["image"]
-        frames = image.reshape(-1, *image.shape[-3:])
-        embed = torch.cat([self.distractor_encoder(c) for c in self._frame_chunks(frames)]).reshape(*image.shape[:2], -1)
-        assert isinstance(branch.obs_out, OwnEmbeddingTrunk)
-        projections = time_steps(branch.obs_out.project_own(embed))
-        actions, firsts = observe_steps(batch["action"], batch["is_first"])
-        initial = branch.initial(1)
-        state = expand_state(initial, image.shape[0])
-        features = []
-        for action, first, projection in zip(actions, firsts, projections):
-            if first is not None:
-                state, action = reset_where_first(state, initial, action, first)
-            deter = branch.history(state["stoch"], state["deter"], action)
-            logit, stoch, _ = branch.posterior(deter, projection)
-            state = {"deter": deter, "stoch": stoch, "logit": logit}
-            features.append(torch.cat([deter, stoch.flatten(-2)], -1))
-        return to_compute_dtype(torch.stack(features, 1))
 
     # ------------------------------------------------------------------ analysis
 
