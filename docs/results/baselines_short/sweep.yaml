@@ -1,8 +1,8 @@
 format: 1
-written: '2026-12-21T14:15:41+00:00'
+written: '2026-12-21T16:38:52+00:00'
 launch:
   launcher: local
-  jobs: 2
+  jobs: 1
   max_retries: 1
 preset: cpu_reach2d_synthetic
 variants:
