@@ -187,6 +187,26 @@ def test_the_variants_are_registered_under_transdreamer_names_and_keep_the_atari
     assert (params.s_deter, params.c_deter, params.c_stoch, params.lambda_mi) == (512, 128, 8, 0.2)
 
 
+def test_an_atari_sweep_of_the_transdreamer_variants_keeps_the_presets_lambda_and_sizes(tmp_path):
+    """``ablate --variants cstransdreamer,...`` on an Atari preset: each run is the model a
+    ``--set world_model.name=cstssm`` train would build, λ = Table 1's 0.2 included."""
+    from csdream_cli import sweep
+    from csdream_cli.config.loader import load_config
+
+    plan = sweep.plan_sweep("atari100k_pong", tmp_path / "sw", seeds=[0], steps=100,
+                            variants=["cstransdreamer", "cstransdreamer_no_cd", "transdreamer"])
+    by_variant = {run.point.variant: run for run in plan.runs}
+    assert set(by_variant) == {"cstransdreamer", "cstransdreamer_no_cd", "transdreamer"}
+    assert by_variant["cstransdreamer"].point.lambda_mi == 0.2
+    for name, wm_variant, lam in (("cstransdreamer", "csdreamer", 0.2), ("cstransdreamer_no_cd", "no_cd", 0.0)):
+        run = by_variant[name]
+        world_model = load_config(run.preset, run.config_overrides).world_model
+        assert (world_model.name, world_model.params.variant, world_model.params.lambda_mi) == ("cstssm", wm_variant, lam)
+        assert (world_model.params.s_deter, world_model.params.c_deter, world_model.params.c_stoch) == (512, 128, 8)
+    transdreamer = load_config(by_variant["transdreamer"].preset, by_variant["transdreamer"].config_overrides)
+    assert (transdreamer.world_model.name, transdreamer.world_model.params.deter) == ("tssm", 512)
+
+
 # --------------------------------------------------------------------------- the agent and the CLI
 
 

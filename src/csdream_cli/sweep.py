@@ -183,13 +183,16 @@ def _preset_argument(preset: str) -> str:
 
 
 def _preset_lambda(preset: str, world_model: dict[str, Any], variant: str) -> float:
-    """The λ a sweep without ``--lambda`` uses for ``variant``: the preset's, else its world model's default."""
+    """The λ a sweep without ``--lambda`` uses for ``variant``: the preset's, else its world model's
+    default. The preset's value counts where its world model is the variant's, or where the
+    variant's model has the same key (``cstssm`` extends ``csrssm``'s config): what ``csdream train
+    --set world_model.name=<model>`` keeps of the preset."""
     model, declared = find_variant(variant)
     key = str(declared.lambda_key)
+    field = world_model_schema(model).model_fields.get(key)
     same_model = world_model.get("name", DEFAULT_WORLD_MODEL) == model
-    value = world_model.get(key) if same_model else None
+    value = world_model.get(key) if same_model or field is not None else None
     if value is None:
-        field = world_model_schema(model).model_fields.get(key)
         value = None if field is None else field.default
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
         raise ConfigError(f"preset '{preset}' has no usable world_model.{key} ({value!r}); give λ with --lambda")

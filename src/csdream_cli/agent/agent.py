@@ -5,12 +5,14 @@ the actor, the critic and its slow copy, the return normaliser and one Adam per 
 (world model: its config's ``lr``/``eps``/``grad_clip``; actor and critic: ``AgentConfig``), plus
 one Adam per auxiliary parameter group the world model declares
 (:meth:`~csdream_cli.world_models.base.WorldModel.auxiliary_updates`, run before or after the
-main world-model update; the main optimiser never gets their parameters).
+main world-model update; the main optimiser never gets their parameters). World-model parameters
+the model declares trained by the critic
+(:meth:`~csdream_cli.world_models.base.WorldModel.critic_parameters`) go to the critic's Adam.
 
 The agent talks to the world model only through that interface: the model's loss and its
 posterior, the imagination start states it makes of that posterior, its imagined steps and their
-noise, its policy features, reward and continuation, and for acting its initial state, encoder and
-filtering step.
+noise, its policy features, reward and continuation, the behaviour features the actor and the
+critic read, and for acting its initial state, encoder and filtering step.
 
 Numerical faults: a non-finite loss or gradient norm skips that optimiser's step (parameters and
 Adam state untouched) and is reported as ``metrics["nonfinite"] = "<name>"`` with
@@ -97,7 +99,7 @@ class Agent:
             )
         grad = cfg.actor_grad if cfg.actor_grad != "auto" else ("reinforce" if self.discrete else "dynamics")
         self.reinforce = grad == "reinforce"
-        features = world_model.policy_feature_size
+        features = world_model.behaviour_feature_size
         self.world_model = world_model.to(self.device)
         self.actor = Actor(features, self.action_size, self.discrete, cfg).to(self.device)
         self.critic = make_critic(features, cfg).to(self.device)
@@ -156,12 +158,14 @@ class Agent:
         #: the world model's auxiliary parameter groups, each with its own Adam
         self.auxiliary = auxiliary_optimizers(wm, wm.auxiliary_updates(), capturable)
         self._auxiliary_parameters = [p for group in self.auxiliary for p in group.parameters]
-        grouped = {id(p) for p in self._auxiliary_parameters}
+        #: world-model parameters trained by the critic's Adam on the critic's loss (none by default)
+        self._critic_wm_parameters = list(wm.critic_parameters())
+        grouped = {id(p) for p in self._auxiliary_parameters + self._critic_wm_parameters}
         self._wm_parameters = [p for p in wm.parameters() if id(p) not in grouped]
         #: the main update's gradient-clip groups (empty: one global clip), see gradient_clip_groups
         self._wm_clip_groups = checked_clip_groups(wm.gradient_clip_groups(), self._wm_parameters)
         self._actor_parameters = list(self.actor.parameters())
-        self._critic_parameters = list(self.critic.parameters())
+        self._critic_parameters = list(self.critic.parameters()) + self._critic_wm_parameters
         self.wm_optimizer = adam(self._wm_parameters, wm.config.lr, wm.config.eps, capturable)
         self.actor_optimizer = adam(self._actor_parameters, cfg.actor_lr, cfg.ac_eps, capturable)
         self.critic_optimizer = adam(self._critic_parameters, cfg.critic_lr, cfg.ac_eps, capturable)
@@ -213,9 +217,10 @@ class Agent:
     def _behavior_update(self, start_states: State) -> dict[str, Tensor]:
         wm, cfg = self.world_model, self.cfg
         start = {k: v.detach() for k, v in start_states.items()}
+        retrace = bool(self._critic_wm_parameters)  # the critic's loss reads the states' features again
         with self._autocast(), frozen(wm, self.critic):
             actor = actor_objective(
-                wm, self.actor, self.critic, self.normalizer, start, cfg, self.reinforce, self._imagine_step
+                wm, self.actor, self.critic, self.normalizer, start, cfg, self.reinforce, self._imagine_step, retrace
             )
         metrics = dict(actor.metrics)
         # The actor's backward frees its graph before the critic's is built, so the update's peak
@@ -226,9 +231,11 @@ class Agent:
             "actor", actor.loss, actor_finite, self.actor_optimizer, self._actor_parameters, cfg.ac_grad_clip
         )
         with self._autocast():
-            value_loss = self._critic_loss(
-                self.critic, self.slow_critic, actor.features, actor.returns, actor.weight, cfg
-            )
+            features = actor.features.detach()
+            if retrace and actor.states is not None and actor.policy_features is not None:
+                # with a graph to the model's critic parameters only: the states are detached
+                features = wm.behaviour_features(actor.states, actor.policy_features)
+            value_loss = self._critic_loss(self.critic, self.slow_critic, features, actor.returns, actor.weight, cfg)
         metrics["critic/loss"] = value_loss.detach()
         critic_finite = all_finite([metrics["critic/loss"]], self.device)
         critic_grads = optimize(
@@ -330,7 +337,7 @@ class Agent:
         latent = {k: v for k, v in state.items() if k != "action"}
         with self._autocast():
             post = wm.obs_step(latent, state["action"], wm.encode(obs), is_first)
-            dist = self.actor(wm.policy_features(post))
+            dist = self.actor(wm.behaviour_features(post, wm.policy_features(post)))
         action = dist.sample() if explore else dist.mode()
         if not self.discrete:
             action = action.clamp(-1.0, 1.0)

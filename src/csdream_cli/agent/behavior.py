@@ -5,7 +5,9 @@
   straight-through samples (v1 ``actor_dist_cont: normal`` / ``actor_dist_disc: onehot``).
 * critic ``V(h^s_t, s_t)``: :class:`~csdream_cli.world_models.heads.TwoHotHead` (zero-init output).
 * :func:`imagine` -- rollouts with the world model's ``imagine_step`` (for CsRSSM the prior
-  ``p(s_t | h^s_t)``, never the c-branch), from its detached imagination start states.
+  ``p(s_t | h^s_t)``, never the c-branch), from its detached imagination start states. The actor
+  and the critic read the model's ``behaviour_features`` (by default its policy features), the
+  reward and continuation heads its policy features.
 * :func:`actor_objective` -- actor loss (dynamics backprop or REINFORCE, entropy bonus, weights
   ``cumprod(gamma cont) / gamma``) and :func:`critic_loss` (``-log p(R_lambda) - slow_reg log
   p(sg(slow.mean))``), as v1 ``ImagActorCritic.loss`` / ``VFunction.loss``.
@@ -119,7 +121,7 @@ def make_critic(feature_size: int, cfg: AgentConfig) -> TwoHotHead:
 
 #: :func:`imagine_step`'s signature (the compiled form of ``agent.compile: steps`` has it too)
 ImagineStep = Callable[
-    [WorldModel, Actor, Tensor, State, Tensor, Noise], tuple[tuple[Tensor, ...], Tensor, State, Tensor]
+    [WorldModel, Actor, Tensor, State, Tensor, Noise], tuple[tuple[Tensor, ...], Tensor, State, Tensor, Tensor]
 ]
 
 
@@ -131,32 +133,47 @@ class Imagination:
         features: ``[H + 1, N, F]`` policy features of the start and the imagined states.
         actions: ``[H, N, A]`` the actions taken in states ``0 .. H-1``.
         policy: the actor's distributions in states ``0 .. H-1`` (batch ``[H, N]``).
+        behaviour: ``[H + 1, N, F_b]`` what the actor and the critic read of those states (the
+            world model's ``behaviour_features``; by default ``features`` itself).
+        states: the states stacked ``[H + 1, N, ...]`` (keys all of them have), detached, where
+            asked for (``keep_states``), else None.
     """
 
     features: Tensor
     actions: Tensor
     policy: ActionDist
+    behaviour: Tensor
+    states: State | None = None
 
 
 def imagine_step(
-    world_model: WorldModel, actor: Actor, features: Tensor, state: State, action_noise: Tensor, latent_noise: Noise
-) -> tuple[tuple[Tensor, ...], Tensor, State, Tensor]:
-    """One step of :func:`imagine`: the actor on ``sg(features)``, an action from ``action_noise``
-    (:meth:`Actor.noise`), the world model's ``imagine_step`` with ``latent_noise`` (its
-    ``imagination_noise``). Draws no random numbers, so ``agent.compile: steps`` can compile it.
-    Returns ``(policy params, action, next state, next features)``."""
-    dist = actor(features.detach())
+    world_model: WorldModel, actor: Actor, behaviour: Tensor, state: State, action_noise: Tensor, latent_noise: Noise
+) -> tuple[tuple[Tensor, ...], Tensor, State, Tensor, Tensor]:
+    """One step of :func:`imagine`: the actor on ``sg(behaviour)`` (the state's behaviour features),
+    an action from ``action_noise`` (:meth:`Actor.noise`), the world model's ``imagine_step`` with
+    ``latent_noise`` (its ``imagination_noise``). Draws no random numbers, so ``agent.compile:
+    steps`` can compile it. Returns ``(policy params, action, next state, next policy features,
+    next behaviour features)``."""
+    dist = actor(behaviour.detach())
     action = dist.sample(action_noise)
     state = world_model.imagine_step(state, action, latent_noise)
-    return dist.params(), action, state, world_model.policy_features(state)
+    features = world_model.policy_features(state)
+    return dist.params(), action, state, features, world_model.behaviour_features(state, features)
+
+
+def _stack_common(states: list[State]) -> State:
+    """The keys every state of ``states`` has, stacked ``[len, ...]`` and detached."""
+    keys = [key for key in states[-1] if all(key in state for state in states)]
+    return {key: torch.stack([state[key].detach() for state in states]) for key in keys}
 
 
 def imagine(
-    world_model: WorldModel, actor: Actor, start: State, horizon: int, step: ImagineStep = imagine_step
+    world_model: WorldModel, actor: Actor, start: State, horizon: int, step: ImagineStep = imagine_step,
+    keep_states: bool = False,
 ) -> Imagination:
     """Roll out ``horizon`` of the world model's ``imagine_step`` under the actor, which sees
-    ``sg(features)``, from ``start`` (its ``imagination_start``; ``is_terminal``, if there, is
-    not part of the state).
+    ``sg(behaviour features)``, from ``start`` (its ``imagination_start``; ``is_terminal``, if
+    there, is not part of the state); ``keep_states``: also return the states, stacked.
 
     Gradients flow from the actions through the dynamics (for ``actor_grad='dynamics'``); call
     under ``torch.no_grad()`` for REINFORCE. The last state's action is never used (v1 drops it
@@ -166,17 +183,27 @@ def imagine(
     """
     state = imagination_state(start)
     features, actions, params = [world_model.policy_features(state)], [], []
+    behaviour = [world_model.behaviour_features(state, features[0])]
+    states = [state]
     batch, device = features[0].shape[0], features[0].device
     for _ in range(horizon):
         action_noise = actor.noise(batch, device)
         latent_noise = world_model.imagination_noise(batch, device)
-        dist_params, action, state, next_features = step(world_model, actor, features[-1], state, action_noise,
-                                                         latent_noise)
+        dist_params, action, state, next_features, next_behaviour = step(
+            world_model, actor, behaviour[-1], state, action_noise, latent_noise
+        )
         features.append(next_features)
+        behaviour.append(next_behaviour)
         actions.append(action)
         params.append(dist_params)
+        if keep_states:
+            states.append(state)
     policy = actor.distribution(tuple(torch.stack(p) for p in zip(*params)))
-    return Imagination(torch.stack(features), torch.stack(actions), policy)
+    stacked = torch.stack(features)
+    # the default behaviour features are the policy features: one stack serves both (no copy)
+    behaviour_stack = stacked if all(b is f for b, f in zip(behaviour, features)) else torch.stack(behaviour)
+    return Imagination(stacked, torch.stack(actions), policy, behaviour_stack,
+                       _stack_common(states) if keep_states else None)
 
 
 @dataclass
@@ -184,13 +211,18 @@ class ActorObjective:
     """What :func:`actor_objective` returns (trajectory tensors are detached where noted)."""
 
     loss: Tensor
-    #: ``[H + 1, N, F]`` trajectory features (attached to the actor's graph for dynamics backprop)
+    #: ``[H + 1, N, F_b]`` the trajectory's behaviour features, what the critic reads (attached to
+    #: the actor's graph for dynamics backprop; the policy features where the model has no others)
     features: Tensor
     #: ``[H, N]`` lambda-returns, detached: the critic's target
     returns: Tensor
     #: ``[H + 1, N]`` ``cumprod(gamma cont) / gamma``, no gradient
     weight: Tensor
     metrics: dict[str, Tensor]
+    #: ``[H + 1, N, F]`` the trajectory's policy features, detached
+    policy_features: Tensor | None = None
+    #: the imagined states stacked ``[H + 1, N, ...]``, detached (``keep_states``), else None
+    states: State | None = None
 
 
 def actor_objective(
@@ -202,6 +234,7 @@ def actor_objective(
     cfg: AgentConfig,
     reinforce: bool,
     step: ImagineStep = imagine_step,
+    keep_states: bool = False,
 ) -> ActorObjective:
     """Imagine from ``start`` and compute the actor loss (v1 ``ImagActorCritic.loss``).
 
@@ -210,22 +243,23 @@ def actor_objective(
     ``log pi(sg(a)) * sg(adv)`` in place of ``adv`` (REINFORCE). The caller freezes the world
     model and the critic so that this graph reaches the actor's parameters only. ``start``: the
     world model's detached imagination start states, with ``is_terminal`` ``[N]`` for the first
-    continuation flag.
+    continuation flag. The reward and continuation read the policy features, the actor and the
+    critic the behaviour features; ``keep_states``: keep the imagined states for the critic.
     """
     gamma = cfg.discount
     if reinforce:
         with torch.no_grad():
-            traj = imagine(world_model, actor, start, cfg.horizon, step)
-        policy = actor(traj.features[:-1])  # one batched pass for log pi and entropy
+            traj = imagine(world_model, actor, start, cfg.horizon, step, keep_states)
+        policy = actor(traj.behaviour[:-1])  # one batched pass for log pi and entropy
     else:
-        traj = imagine(world_model, actor, start, cfg.horizon, step)
+        traj = imagine(world_model, actor, start, cfg.horizon, step, keep_states)
         policy = traj.policy
     features = traj.features
     with torch.set_grad_enabled(torch.is_grad_enabled() and not reinforce):
         # heads on all H + 1 states and slice the outputs: backward through a slice of the
         # [H + 1, N, F] features would allocate and zero a full copy of them
         reward = world_model.reward(features).mean()[1:]
-        value = critic(features).mean()
+        value = critic(traj.behaviour).mean()
     with torch.no_grad():
         first_cont = 1.0 - start[TERMINAL_KEY].float()
         cont = torch.cat([first_cont[None], world_model.cont(features[1:]).mode()], 0)
@@ -250,15 +284,16 @@ def actor_objective(
         "imag/cont": cont[1:].mean(),
         "imag/advantage": advantage.detach().mean(),
     }
-    return ActorObjective(loss, features, returns.detach(), weight, metrics)
+    return ActorObjective(loss, traj.behaviour, returns.detach(), weight, metrics, features.detach(), traj.states)
 
 
 def critic_loss(
     critic: TwoHotHead, slow_critic: TwoHotHead, features: Tensor, returns: Tensor, weight: Tensor, cfg: AgentConfig
 ) -> Tensor:
     """v1 ``VFunction.loss`` on states ``0..H-1``: ``mean((-log p(R_lambda) - slow_reg log
-    p(sg(slow.mean))) * sg(weight))``; the inputs are detached."""
-    features = features[:-1].detach()
+    p(sg(slow.mean))) * sg(weight))``. The caller detaches ``features`` but for a graph to the world
+    model's :meth:`~csdream_cli.world_models.base.WorldModel.critic_parameters`, which this loss trains."""
+    features = features[:-1]
     dist = critic(features)
     with torch.no_grad():
         slow_target = slow_critic(features).mean()

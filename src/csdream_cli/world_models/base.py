@@ -41,8 +41,15 @@ Acting (the agent, one environment step at a time):
 * ``encode(image uint8 [..., H, W, C]) -> embed [..., E]``.
 * ``obs_step(state [N], prev_action [N, A], embed [N, E], is_first [N]) -> post [N]``: one
   filtering step; resets to :meth:`~WorldModel.initial` where ``is_first``.
-* ``policy_features(state) -> [..., F]``: what the actor, the critic and the reward and
-  continuation heads read, of a posterior or an imagination state (width ``policy_feature_size``).
+* ``policy_features(state) -> [..., F]``: what the reward and continuation heads read, of a
+  posterior or an imagination state (width ``policy_feature_size``), and by default the actor
+  and the critic too.
+* ``behaviour_features(state, features) -> [..., F_b]``: what the actor and the critic read of a
+  state whose ``policy_features`` are ``features`` (width ``behaviour_feature_size``); by default
+  ``features`` itself. Iso-Dream's CARLA ``rollout_policy``: an attention over imagined
+  action-free futures.
+* ``critic_parameters() -> Sequence[Parameter]``: model parameters trained by the critic's
+  optimiser on the critic's loss, not by the world model's (Iso-Dream's attention); none by default.
 
 Learning (one call each per train step):
 
@@ -358,6 +365,33 @@ class WorldModel(nn.Module, abc.ABC):
     @abc.abstractmethod
     def imagined_images(self, state: State) -> Tensor:
         """Images ``[..., H, W, C]`` in ``[0, 1]`` of imagination states."""
+
+    # ----------------------------------------------------------------- behaviour
+
+    @property
+    def behaviour_feature_size(self) -> int:
+        """Width of :meth:`behaviour_features` (the actor's and the critic's input); by default
+        :attr:`policy_feature_size`."""
+        return self.policy_feature_size
+
+    def behaviour_features(self, state: State, features: Tensor) -> Tensor:
+        """``[..., behaviour_feature_size]``: what the actor and the critic read of ``state``, whose
+        :meth:`policy_features` are ``features``. ``state`` is an acting posterior ``[N, ...]``, an
+        imagination state ``[N, ...]``, or imagination states stacked over a rollout
+        ``[H + 1, N, ...]`` (the keys every state of the rollout has: how the critic's loss reads
+        them when :meth:`critic_parameters` is not empty). Called inside the imagination step
+        (``agent.compile: steps`` compiles it), so on an imagination state it draws no random
+        numbers; on a posterior (acting) it may. The actor reads it detached. The default:
+        ``features`` itself (DreamerV3: the actor and the critic read the policy features)."""
+        return features
+
+    def critic_parameters(self) -> Sequence[nn.Parameter]:
+        """The model's parameters trained by the critic's optimiser, with the critic's, on the
+        critic's loss (and clipped with them): the agent gives them to no other optimiser, freezes
+        them while the actor's loss is built, and reads :meth:`behaviour_features` of the detached
+        imagined states again for the critic's loss so that its gradient reaches them (Iso-Dream's
+        ``_value_opt`` over the value and attention parameters). None by default."""
+        return ()
 
     def extra_repr(self) -> str:
         params = sum(p.numel() for p in self.parameters())

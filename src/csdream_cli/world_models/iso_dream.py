@@ -5,10 +5,24 @@ Two latent branches in one model (Iso-Dream's world model; reference ``dmc_carla
 ``RSSM``), each a DreamerV3 :class:`~.branch.LatentBranch`:
 
 * action-conditioned ``h_t = f(h_{t-1}, s_{t-1}, a_{t-1})``, ``q(s_t | h_t, e^a_t)``, ``p(s_t | h_t)``;
-* action-free ``h'_t = f'(h'_{t-1}, z_{t-1})`` -- never the action --, ``q(z_t | h'_t, e^f_t)``,
-  ``p(z_t | h'_t)``;
+* action-free, never reading the action, in one of two forms (``free_branch``):
+
+  - ``autoencoder`` (the default; the reference's DMC ``autoencoder: True``, :class:`~.iso_dream_parts.EmbedInputBranch`):
+    no posterior. ``h'_t = GRU(h'_{t-1}, x_t)`` where ``x_t`` is ``Linear + LayerNorm + SiLU`` of the
+    previous frame's free embedding ``e^f_{t-1}`` for the first ``free_step`` steps of a training
+    sequence and of a zero embedding after (reference ``RSSM.img_step``: ``x = last_embed_free``,
+    set to ``embed_free`` by ``obs_step`` while its step counter is below ``free_step``, else to the
+    prior's zeros); ``z_t`` is a straight-through sample of the prior ``p(z_t | h'_t)``; it has no
+    KL term (the reference's is that of a distribution with itself: the constant free nats) and
+    is trained by the image loss alone. The loss is computed on frames ``1..T-1`` (reference
+    ``observe``: the scan starts at frame 1 from the initial state holding ``e^f_0``; the image,
+    reward and discount targets are ``data[:, 1:]``), both branches starting from the initial
+    state at frame 1; inverse dynamics and the static background still read frame 0;
+  - ``rssm`` (the reference's ``autoencoder: False``, its CARLA setting, and the paper's model):
+    ``h'_t = f'(h'_{t-1}, z_{t-1})``, ``q(z_t | h'_t, e^f_t)``, ``p(z_t | h'_t)``, trained on every frame;
+
 * the embedding ``[e^a, e^f, e^b]`` of :class:`~.iso_dream_parts.SplitConvEncoder` (shared stem,
-  action, free and background heads); each posterior reads its own half only;
+  action, free and background heads); each branch reads its own half only;
 * inverse dynamics (what isolates the controllable dynamics): an MLP predicts ``a_{t-1}`` from
   ``e^a_t - e^a_{t-1}`` (reference
   ``models.py`` ``WorldModel._train``: ``embed_action[:, 1:] - embed_action[:, :-1]`` against
@@ -17,9 +31,16 @@ Two latent branches in one model (Iso-Dream's world model; reference ``dmc_carla
   with ``x_static`` decoded from the first ``init_frame`` frames' background embeddings;
 * the decoder's posterior/prior schedule (reference ``get_feat_for_decoder``): the action branch is
   decoded from its posterior for the first ``action_step`` steps of a training sequence and from a
-  sample of its one-step prior ``p(s_t | h_t)`` after, the free branch likewise with ``free_step``;
+  sample of its one-step prior ``p(s_t | h_t)`` after, the ``rssm`` free branch likewise with
+  ``free_step`` (the ``autoencoder`` one is a prior sample at every step);
 * policy, critic, reward and continuation on the action branch only (DMC: ``use_free False``,
-  ``rollout_policy False``); imagination rolls the free branch out too, without actions.
+  ``rollout_policy False``); imagination rolls the free branch out too, without actions;
+* CARLA (``rollout_policy: true``, which makes ``free_branch`` ``rssm`` and ``use_free`` true
+  unless set, as the reference's ``carla`` config): the reward and continuation heads read both
+  branches ``[h_t, s_t, h'_t, z_t]`` (``use_free``, reference ``get_feat``), and the actor and critic
+  read an attention of the action branch's features over a window of ``window`` (5) imagined
+  action-free futures (:mod:`.iso_dream_rollout`: the window, its shift per imagined step, acting,
+  and the attention trained by the critic's optimiser).
 
 Backbone (issue 23, the same for TIA, Denoised MDP and Iso-Dream): DreamerV3 where the reference
 is DreamerV1/V2 -- discrete ``stoch x classes`` latents with 1% unimix and straight-through
@@ -29,10 +50,12 @@ loss summed over pixels, and the agent's return normalisation.
 
 Carried over from the reference (``dmc_carla_iso/configs.yaml``, ``dmc`` section unless noted):
 ``action_scale 1`` (defaults), ``init_frame 10`` (defaults), ``mask 3`` (the three-way decoder),
-``inverse_dynamics True``, ``action_step 50``, ``free_step 40``, ``use_free False``,
-``rollout_policy False``, both branches of one size (``dyn_*`` serve both: the ``free_*`` sizes
-default to the action branch's), the inverse-dynamics head on the action embedding with the
-reward head's depth (``reward_layers 2``), sigmoid masks and clamped branch images
+``inverse_dynamics True``, ``autoencoder True``, ``action_step 50``, ``free_step 40``, ``use_free False``,
+``rollout_policy False``; CARLA (``carla`` section): ``rollout_policy True``, ``use_free True``,
+``autoencoder False``, ``window 5``, the attention's ``2 x`` width, its residual and its
+parameters in the value optimiser (``models.py`` ``ImagBehavior``); both branches of one size
+(``dyn_*`` serve both: the ``free_*`` sizes default to the action branch's), the inverse-dynamics
+head on the action embedding with the reward head's depth (``reward_layers 2``), sigmoid masks and clamped branch images
 (``networks.py`` ``TrippleDecoder``), the split after the encoder's second stage (``ConvEncoder``).
 
 Changed, and why:
@@ -51,77 +74,56 @@ Changed, and why:
   (256) before the ``init_frame`` are concatenated (see :class:`~.iso_dream_parts.StaticBackground`);
   csdream's sequences may cross an episode boundary, where the static image stays the first
   episode's;
-* the reference's DMC ``autoencoder: True`` is not reproduced: there the free branch has no
-  posterior -- its GRU reads the previous frame's free embedding for the first ``free_step`` steps
-  and zeros after, its latent is a prior sample and its KL is constant -- and the model is trained
-  on frames ``1..T-1``. Here the free branch is the full action-free RSSM of the paper
-  and of the reference's ``autoencoder: False`` (its CARLA setting), with ``free_step`` switching
-  its decoder input from posterior to prior as there. With csdream's ``batch_length`` 64 (the
-  reference's DMC 50, i.e. 49 decoded steps) ``action_step 50`` also decodes the last 14 steps of
-  the action branch from its prior, where in the reference it never bites;
-* CARLA's ``rollout_policy`` (an attention over imagined action-free futures in the policy's
-  input) and ``use_free`` are not implemented: ``rollout_policy: true`` is a config error.
+* ``autoencoder``: the free GRU's input layer reads the 4x4 free head map (``8 * cnn_depth * 16``
+  features; the reference's 1024); while acting (``obs_step``, no sequence position) the free GRU
+  reads the previous frame's embedding, where the reference's global step counter, past
+  ``free_step`` after its first update, gives zeros; in imagination it reads a zero embedding from
+  the first step, where the reference's first imagined step reads the start's ``last_embed_free``.
+  Neither reaches the policy (it reads the action branch only). ``observe`` (probe, visualize)
+  filters every frame it is given, from a zero embedding's input at ``t = 0``. A new episode
+  inside a sequence (``is_first``) restarts the free GRU from the initial state and a zero
+  embedding's input, without restarting the ``free_step`` count (the reference's sequences
+  hold one episode);
+* with csdream's ``batch_length`` 64 (the reference's DMC 50, i.e. 49 decoded steps)
+  ``action_step 50`` also decodes the last 13 of the 63 steps of the action branch from its prior,
+  where in the reference it never bites;
+* ``rollout_policy``: the attention's parameters share the critic's Adam (``critic_lr``,
+  ``ac_eps``, clip ``ac_grad_clip``, DreamerV3's) where the reference's ``_value_opt`` has
+  ``value_lr 8e-5``, ``opt_eps 1e-5``, ``value_grad_clip 100``; the dynamics-backprop actor gets its
+  gradient through the rewards only -- as the reference, whose targets read ``imag_feat.detach()``
+  -- because the attention reads detached inputs; csdream's actor and critic MLPs and return
+  normalisation are DreamerV3's. ``use_free`` without ``rollout_policy`` (a crash in the reference,
+  whose actor is one branch wide) has the actor and critic read both branches.
 """
 
 from __future__ import annotations
 
-from typing import Literal
-
 import gymnasium
 import torch
-from pydantic import Field, field_validator
 from torch import Tensor, nn
 
 from ..registry import Variant, WorldModelPlugin
-from .base import TERMINAL_KEY, Batch, Noise, WorldModelConfig, flatten_batch
+from .base import Batch, flatten_batch
 from .blocks import MLP, output_linear, to_compute_dtype
 from .branch import LatentBranch, State, reset_where_first
 from .distributions import Bernoulli, TwoHot, categorical_entropy, kl_balance, straight_through
 from .filtering import FilteringWorldModel
 from .heads import BernoulliHead, TwoHotHead
-from .iso_dream_parts import EmbedSliceTrunk, MaskDecoder, SplitConvEncoder, StaticBackground, compose
+from .iso_dream_parts import (
+    Attention,
+    EmbedInputBranch,
+    EmbedSliceTrunk,
+    IsoDreamConfig,
+    MaskDecoder,
+    SplitConvEncoder,
+    StaticBackground,
+)
+from .iso_dream_rollout import FREE_PREFIX, STATIC_KEY, WINDOW_KEY, IsoDreamImagination
 
-#: State keys of the action-free branch (its branch keys with this prefix).
-FREE_PREFIX = "free_"
-#: The posterior key holding each sequence's static-background context (``[B, T, init_frame * units]``).
-STATIC_KEY = "static_context"
-
-
-class IsoDreamConfig(WorldModelConfig):
-    """Iso-Dream world model (defaults: DreamerV3 size S; Iso-Dream's DMC settings for its own terms)."""
-
-    variant: Literal["iso_dream"] = Field("iso_dream", description="model variant (Iso-Dream baseline)")
-    stoch: int = Field(32, ge=1, description="categorical latents of the action branch")
-    classes: int = Field(32, ge=2, description="classes per latent of the action branch")
-    deter: int = Field(512, ge=1, description="GRU units of the action branch")
-    hidden: int = Field(512, ge=1, description="dense units of the action branch")
-    free_stoch: int | None = Field(None, ge=1, description="latents of the action-free branch (None: stoch)")
-    free_classes: int | None = Field(None, ge=2, description="classes of the action-free branch (None: classes)")
-    free_deter: int | None = Field(None, ge=1, description="GRU units of the action-free branch (None: deter)")
-    free_hidden: int | None = Field(None, ge=1, description="dense units of the action-free branch (None: hidden)")
-    beta_dyn: float = Field(0.5, ge=0.0, description="dynamics KL weight of the action branch")
-    beta_rep: float = Field(0.1, ge=0.0, description="representation KL weight of the action branch")
-    beta_dyn_free: float | None = Field(None, ge=0.0, description="dynamics KL weight, free branch (None: beta_dyn)")
-    beta_rep_free: float | None = Field(None, ge=0.0, description="representation KL weight, free branch (None: beta_rep)")
-    action_scale: float = Field(1.0, ge=0.0, description="weight of the inverse-dynamics loss (Iso-Dream)")
-    init_frame: int = Field(10, ge=1, description="first frames of a sequence the static background is decoded from")
-    background_units: int = Field(256, ge=1, description="features of each frame's background embedding")
-    action_step: int = Field(50, ge=0, description="steps decoded from the action branch's posterior, then its prior")
-    free_step: int = Field(40, ge=0, description="steps decoded from the free branch's posterior, then its prior")
-    rollout_policy: bool = Field(False, description="CARLA's attention over imagined free futures (not implemented)")
-
-    @field_validator("rollout_policy")
-    @classmethod
-    def _no_rollout_policy(cls, value: bool) -> bool:
-        if value:
-            raise ValueError(
-                "rollout_policy (Iso-Dream's CARLA attention over imagined action-free futures) is not "
-                "implemented in csdream; the policy reads the action branch only (the DMC setting)"
-            )
-        return value
+__all__ = ["FREE_PREFIX", "STATIC_KEY", "WINDOW_KEY", "IsoDreamConfig", "IsoDreamWorldModel", "PLUGIN", "factory"]
 
 
-class IsoDreamWorldModel(FilteringWorldModel):
+class IsoDreamWorldModel(IsoDreamImagination, FilteringWorldModel):
     """Iso-Dream (module docstring; interface in :mod:`.base`, observe loop in :mod:`.filtering`)."""
 
     config: IsoDreamConfig
@@ -135,11 +137,21 @@ class IsoDreamWorldModel(FilteringWorldModel):
         half = self.encoder.head_size
         self.embed_size = 2 * half + cfg.background_units  # [e^a, e^f, e^b]
         self.action_branch = self._branch(cfg.stoch, cfg.classes, cfg.deter, cfg.hidden, self.action_size, 0)
-        self.free_branch = self._branch(  # action_size 0: h'_t = f'(h'_{t-1}, z_{t-1}) never reads a_{t-1}
-            cfg.free_stoch or cfg.stoch, cfg.free_classes or cfg.classes, cfg.free_deter or cfg.deter,
-            cfg.free_hidden or cfg.hidden, 0, half,
-        )
-        self.policy_feature_size = self.action_branch.feature_size
+        self.autoencoder = cfg.autoencoder
+        free_sizes = (cfg.free_stoch or cfg.stoch, cfg.free_classes or cfg.classes, cfg.free_deter or cfg.deter,
+                      cfg.free_hidden or cfg.hidden)
+        self.free_branch: LatentBranch
+        if self.autoencoder:  # h'_t = GRU(h'_{t-1}, x(e^f_{t-1} or 0)), z_t ~ p(z_t | h'_t): no posterior
+            stoch, classes, deter, hidden = free_sizes
+            self.free_branch = EmbedInputBranch(stoch=stoch, classes=classes, deter=deter, hidden=hidden,
+                                                embed_size=half, start=half, unimix=cfg.unimix)
+        else:  # action_size 0: h'_t = f'(h'_{t-1}, z_{t-1}) never reads a_{t-1}
+            self.free_branch = self._branch(*free_sizes, 0, half)
+        # use_free (CARLA): the reward and continuation heads read both branches
+        self.policy_feature_size = self.action_branch.feature_size + (
+            self.free_branch.feature_size if cfg.heads_read_free else 0)
+        self.attention = (Attention(self.action_branch.feature_size, self.free_branch.feature_size,
+                                    cfg.attention_factor) if cfg.rollout_policy else None)
         self.action_decoder = MaskDecoder(self.action_branch.feature_size, self.obs_shape, cfg.cnn_depth)
         self.free_decoder = MaskDecoder(self.free_branch.feature_size, self.obs_shape, cfg.cnn_depth)
         self.background = StaticBackground(half, cfg.background_units, cfg.init_frame, self.obs_shape, cfg.cnn_depth)
@@ -148,11 +160,10 @@ class IsoDreamWorldModel(FilteringWorldModel):
         self.inverse_head = nn.Sequential(  # reference: DenseHead(embed_size, [num_actions], reward_layers)
             MLP(half, cfg.mlp_units, cfg.mlp_layers), output_linear(cfg.mlp_units, self.action_size, 1.0)
         )
-        self.kl_weights = {
-            "": (cfg.beta_dyn, cfg.beta_rep),
-            "_free": (cfg.beta_dyn if cfg.beta_dyn_free is None else cfg.beta_dyn_free,
-                      cfg.beta_rep if cfg.beta_rep_free is None else cfg.beta_rep_free),
-        }
+        self.kl_weights = {"": (cfg.beta_dyn, cfg.beta_rep)}  # autoencoder: the free KL is constant, left out
+        if not self.autoencoder:
+            self.kl_weights["_free"] = (cfg.beta_dyn if cfg.beta_dyn_free is None else cfg.beta_dyn_free,
+                                        cfg.beta_rep if cfg.beta_rep_free is None else cfg.beta_rep_free)
 
     def _branch(self, stoch: int, classes: int, deter: int, hidden: int, action_size: int, start: int) -> LatentBranch:
         """A branch whose posterior reads ``[h, embed[start:start + half]]`` (its own half only)."""
@@ -199,16 +210,23 @@ class IsoDreamWorldModel(FilteringWorldModel):
         free_noise: Tensor | None = None,
     ) -> tuple[State, tuple[()]]:
         """One step of both branches (Iso-Dream's two transition branches): ``h_t = f(h_{t-1}, s_{t-1}, a_{t-1})``,
-        ``s_t ~ q(s_t | h_t, e^a_t)``; ``h'_t = f'(h'_{t-1}, z_{t-1})``, ``z_t ~ q(z_t | h'_t, e^f_t)``.
-        Each projection is its branch's half of the embedding; ``prev_action`` is clipped already."""
+        ``s_t ~ q(s_t | h_t, e^a_t)``; ``h'_t = f'(h'_{t-1}, z_{t-1})``, ``z_t ~ q(z_t | h'_t, e^f_t)``
+        (``rssm``) or ``h'_t = GRU(h'_{t-1}, x_{t-1})``, ``z_t ~ p(z_t | h'_t)`` (``autoencoder``, ``x`` the
+        GRU input of the previous frame's free embedding). Each projection is its branch's part of the
+        embedding (autoencoder: ``x_t``); ``prev_action`` is clipped already."""
         if is_first is not None:
             prev, prev_action = reset_where_first(prev, initial, prev_action, is_first)
         deter = self.action_branch.history(prev["stoch"], prev["deter"], prev_action)
-        free_deter = self.free_branch.history(prev["free_stoch"], prev["free_deter"])  # no action
         logit, stoch, _ = self.action_branch.posterior(deter, action_projection, action_noise)
-        free_logit, free_stoch, _ = self.free_branch.posterior(free_deter, free_projection, free_noise)
-        post = {"deter": deter, "stoch": stoch, "logit": logit,
-                "free_deter": free_deter, "free_stoch": free_stoch, "free_logit": free_logit}
+        post = {"deter": deter, "stoch": stoch, "logit": logit}
+        if isinstance(self.free_branch, EmbedInputBranch):  # autoencoder: the prior, from the last frame's e^f
+            free = self.free_branch.prior_step(prev["free_input"], prev["free_deter"], free_noise)
+            free["input"] = free_projection  # what the next step's GRU reads: x(e^f_t), gated by observe
+        else:
+            free_deter = self.free_branch.history(prev["free_stoch"], prev["free_deter"])  # no action
+            free_logit, free_stoch, _ = self.free_branch.posterior(free_deter, free_projection, free_noise)
+            free = {"deter": free_deter, "stoch": free_stoch, "logit": free_logit}
+        post.update({FREE_PREFIX + k: v for k, v in free.items()})
         return post, ()
 
     def _priors(self, post: State) -> State:
@@ -216,29 +234,68 @@ class IsoDreamWorldModel(FilteringWorldModel):
         return {
             "deter": post["deter"],
             "logit": self.action_branch.prior_logits(post["deter"]),
-            "free_deter": post["free_deter"],
-            "free_logit": self.free_branch.prior_logits(post["free_deter"]),
+            "free_deter": post["free_deter"],  # autoencoder: the free latent is a prior sample already
+            "free_logit": post["free_logit"] if self.autoencoder else self.free_branch.prior_logits(post["free_deter"]),
         }
 
     def observe(
         self, embed: Tensor, action: Tensor, is_first: Tensor, state: State | None = None
     ) -> tuple[State, State]:
         """Both branches' posterior and prior ``[B, T, ...]``; the posterior also holds each
-        sequence's static-background context (:data:`STATIC_KEY`, the same at every step)."""
-        post, prior = super().observe(embed, action, is_first, state)
-        back = embed[..., 2 * self.encoder.head_size :]
+        sequence's static-background context (:data:`STATIC_KEY`, the same at every step).
+        ``autoencoder``: the free GRU at step ``t`` reads the free embedding of frame ``t - 1`` for
+        ``t < free_step`` (at ``t = 0`` what ``state`` holds: a zero embedding's by default) and a zero
+        embedding's from ``t = free_step`` on (:meth:`gate_free_embed`)."""
+        return self._observe(embed, action, is_first, state, embed)
+
+    def _observe(self, embed: Tensor, action: Tensor, is_first: Tensor, state: State | None,
+                 context_embed: Tensor) -> tuple[State, State]:
+        """:meth:`observe` with the static context read from the first frames of ``context_embed``."""
+        gated = self.gate_free_embed(embed) if self.autoencoder else embed
+        post, prior = super().observe(gated, action, is_first, state)
+        back = context_embed[..., 2 * self.encoder.head_size :]
         post[STATIC_KEY] = self.background.context(back).unsqueeze(1).expand(-1, embed.shape[1], -1)
         return post, prior
+
+    def gate_free_embed(self, embed: Tensor) -> Tensor:
+        """``autoencoder``'s schedule (reference ``obs_step``: ``last_embed_free = embed_free`` while the
+        step counter is below ``free_step``, else the prior's zeros): the free part of the embedding
+        ``[B, T, E]`` kept at the steps ``t < free_step - 1`` (what the GRU reads one step later) and
+        zeroed after."""
+        keep, half = max(self.config.free_step - 1, 0), self.encoder.head_size
+        if keep >= embed.shape[1]:
+            return embed
+        free = embed[..., half : 2 * half]
+        gated = torch.cat([free[:, :keep], torch.zeros_like(free[:, keep:])], 1)
+        return torch.cat([embed[..., :half], gated, embed[..., 2 * half :]], -1)
+
+    def _training_sequence(self, embed: Tensor, batch: Batch) -> tuple[State, State, Batch]:
+        """``(post, prior, targets)`` the loss reads. ``rssm``: every frame. ``autoencoder`` (reference
+        ``observe``: ``last_embed_free = embed_free[0]``, the scan over frames ``1..T-1``): frames
+        ``1..T-1`` filtered from the initial state holding frame 0's free embedding, and the image,
+        reward and terminal targets of those frames; the static context still reads frames ``0..``."""
+        if not self.autoencoder:
+            post, prior = self.observe(embed, batch["action"], batch["is_first"])
+            return post, prior, batch
+        start = dict(self.initial(embed.shape[0]))
+        start["free_input"] = self.free_branch.obs_out.project_embed(embed[:, 0])
+        later = {key: batch[key][:, 1:] for key in ("action", "is_first", "image", "reward", "is_terminal")}
+        post, prior = self._observe(embed[:, 1:], later["action"], later["is_first"], start, embed)
+        return post, prior, later
 
     # ------------------------------------------------------------------ features and heads
 
     def policy_features(self, state: State) -> Tensor:
-        """``[h_t, flatten(s_t)]``: the action branch only (DMC ``use_free False``)."""
-        return to_compute_dtype(torch.cat([state["deter"], state["stoch"].flatten(-2)], -1))
+        """What the reward and continuation heads read (and, without ``rollout_policy``, the actor and
+        the critic): ``[h_t, flatten(s_t)]``, the action branch only (DMC ``use_free False``), or with
+        ``use_free`` ``[h_t, s_t, h'_t, z_t]`` (reference ``RSSM.get_feat``)."""
+        if self.config.heads_read_free:
+            return torch.cat([self.action_features(state), self.free_features(state)], -1)
+        return self.action_features(state)
 
     def task_irrelevant_features(self, state: State) -> Tensor:
         """``[h'_t, flatten(z_t)]``: the action-free branch, which the policy never reads."""
-        return to_compute_dtype(torch.cat([state["free_deter"], state["free_stoch"].flatten(-2)], -1))
+        return self.free_features(state)
 
     def reward(self, features: Tensor) -> TwoHot:
         """``p(r_t | h_t, s_t)`` from the action branch."""
@@ -247,19 +304,6 @@ class IsoDreamWorldModel(FilteringWorldModel):
     def cont(self, features: Tensor) -> Bernoulli:
         """``p(c_t | h_t, s_t)`` from the action branch."""
         return self.cont_head(features)
-
-    def decode(self, action_features: Tensor, free_features: Tensor, static: Tensor) -> dict[str, Tensor]:
-        """The three-way mask decoder (reference ``TrippleDecoder``) for features ``[N, F]`` and static images
-        ``[N, H, W, C]``: ``joint``, each branch's image and mask (``[N, H, W, C]``/``[N, H, W, 1]``)."""
-        action_image, action_mask = self.action_decoder(action_features)
-        free_image, free_mask = self.free_decoder(free_features)
-        joint = compose(action_image, action_mask, free_image, free_mask, static)
-        return {"joint": joint, "action_image": action_image, "action_mask": action_mask,
-                "free_image": free_image, "free_mask": free_mask}
-
-    def static_images(self, post: State) -> Tensor:
-        """``[B, H, W, C]``: each sequence's static background (from its first ``init_frame`` frames)."""
-        return self.background(post[STATIC_KEY][:, 0])
 
     # ------------------------------------------------------------------ loss
 
@@ -282,8 +326,9 @@ class IsoDreamWorldModel(FilteringWorldModel):
         lead = image.shape[:2]
         action = self.scheduled_features(self.action_branch, post["deter"], post["stoch"], prior["logit"],
                                          cfg.action_step)
+        free_steps = lead[1] if self.autoencoder else cfg.free_step  # autoencoder: z_t is a prior sample already
         free = self.scheduled_features(self.free_branch, post["free_deter"], post["free_stoch"],
-                                       prior["free_logit"], cfg.free_step)
+                                       prior["free_logit"], free_steps)
         static = self.static_images(post).unsqueeze(1).expand(-1, lead[1], -1, -1, -1)
         inputs = [flatten_batch(x) for x in (action, free, static, image)]
         size = cfg.cnn_chunk_frames
@@ -315,18 +360,19 @@ class IsoDreamWorldModel(FilteringWorldModel):
         Returns ``(loss, metrics, post)``: the terms, ``wm/loss``, then diagnostics; ``post`` detached."""
         cfg = self.config
         embed = self.encode(batch["image"])
-        post, prior = self.observe(embed, batch["action"], batch["is_first"])
+        post, prior, targets = self._training_sequence(embed, batch)
         terms: dict[str, tuple[float, Tensor]] = {}
-        for suffix, key in (("", "logit"), ("_free", "free_logit")):
+        for suffix in self.kl_weights:
+            key = "logit" if suffix == "" else "free_logit"
             dyn, rep = kl_balance(post[key], prior[key], cfg.kl_free)
             beta_dyn, beta_rep = self.kl_weights[suffix]
             terms[f"wm/kl_dyn{suffix}"] = (beta_dyn, dyn)
             terms[f"wm/kl_rep{suffix}"] = (beta_rep, rep)
-        image_error, mask_metrics = self.image_error(post, prior, batch["image"])
+        image_error, mask_metrics = self.image_error(post, prior, targets["image"])
         terms["wm/image"] = (cfg.image_scale, image_error)
         features = self.policy_features(post)
-        terms["wm/reward"] = (cfg.reward_scale, -self.reward(features).log_prob(batch["reward"]))
-        terms["wm/cont"] = (cfg.cont_scale, -self.cont(features).log_prob(1.0 - batch["is_terminal"].float()))
+        terms["wm/reward"] = (cfg.reward_scale, -self.reward(features).log_prob(targets["reward"]))
+        terms["wm/cont"] = (cfg.cont_scale, -self.cont(features).log_prob(1.0 - targets["is_terminal"].float()))
         terms["wm/inverse_dynamics"] = (cfg.action_scale, self.inverse_dynamics_error(embed, batch))
         means = {name: value.mean() for name, (_, value) in terms.items()}
         total = torch.stack([terms[name][0] * mean for name, mean in means.items()]).sum()
@@ -336,66 +382,10 @@ class IsoDreamWorldModel(FilteringWorldModel):
         with torch.no_grad():
             metrics["wm/post_entropy"] = categorical_entropy(post["logit"]).mean()
             metrics["wm/prior_entropy"] = categorical_entropy(prior["logit"]).mean()
-            metrics["wm/free_post_entropy"] = categorical_entropy(post["free_logit"]).mean()
+            if not self.autoencoder:  # autoencoder: no free posterior
+                metrics["wm/free_post_entropy"] = categorical_entropy(post["free_logit"]).mean()
             metrics["wm/free_prior_entropy"] = categorical_entropy(prior["free_logit"]).mean()
         return total, metrics, {k: v.detach() for k, v in post.items()}
-
-    # ------------------------------------------------------------------ imagination
-
-    def imagination_start(self, post: State, batch: Batch) -> State:
-        """Both branches' ``deter``/``stoch`` of every posterior step, flattened, with ``is_terminal``."""
-        keys = ("deter", "stoch", "free_deter", "free_stoch")
-        start = {key: flatten_batch(post[key]) for key in keys}
-        start[TERMINAL_KEY] = flatten_batch(batch["is_terminal"])
-        return start
-
-    def imagination_noise(self, batch_size: int, device: torch.device | str) -> tuple[Tensor, Tensor]:
-        """The action branch's latent noise, then the free branch's (the order of an eager step)."""
-        return self.action_branch.latent_noise(batch_size, device), self.free_branch.latent_noise(batch_size, device)
-
-    def imagine_step(self, state: State, action: Tensor, noise: Noise | None = None) -> State:
-        """One imagined step of both branches: the action branch's prior after ``action``, the free
-        branch's prior without it (the paper rolls the noncontrollable states out on their own)."""
-        action_noise, free_noise = noise if isinstance(noise, tuple) else (None, None)
-        out = self.action_branch.img_step({"deter": state["deter"], "stoch": state["stoch"]}, action, action_noise)
-        free = self.free_branch.img_step({"deter": state["free_deter"], "stoch": state["free_stoch"]}, None, free_noise)
-        out.update({FREE_PREFIX + k: v for k, v in free.items()})
-        return out
-
-    # ------------------------------------------------------------------ analysis
-
-    def _decoded(self, state: State, static: Tensor) -> dict[str, Tensor]:
-        """:meth:`decode` of states ``[..., ...]`` with any leading shape."""
-        action, free = self.policy_features(state), self.task_irrelevant_features(state)
-        lead = action.shape[:-1]
-        out = self.decode(action.reshape(-1, action.shape[-1]), free.reshape(-1, free.shape[-1]),
-                          static.reshape(-1, *static.shape[-3:]))
-        return {k: v.reshape(*lead, *v.shape[1:]) for k, v in out.items()}
-
-    def reconstructions(self, post: State) -> dict[str, Tensor]:
-        """``joint``; ``action`` ``m1 x_action``, ``free`` ``m2 x_free``, ``static`` ``x_static``
-        (the reference's ``video_pred`` rows), and the three masks as grey images (the static
-        mask ``1 - m1 - m2`` clamped to ``[0, 1]``)."""
-        static = self.static_images(post).unsqueeze(1).expand(-1, post["deter"].shape[1], -1, -1, -1)
-        out = self._decoded(post, static)
-        channels = self.obs_shape[-1]
-        m1, m2 = out["action_mask"], out["free_mask"]
-        return {
-            "joint": out["joint"].clamp(0.0, 1.0),  # where m1 + m2 > 1 the composite may leave [0, 1]
-            "action": m1 * out["action_image"],
-            "free": m2 * out["free_image"],
-            "static": static,
-            "action_mask": m1.expand(*m1.shape[:-1], channels),
-            "free_mask": m2.expand(*m2.shape[:-1], channels),
-            "static_mask": (1.0 - m1 - m2).clamp(0.0, 1.0).expand(*m1.shape[:-1], channels),
-        }
-
-    def imagined_images(self, state: State) -> Tensor:
-        """Imagination states composed as ``m1 x_action + m2 x_free`` (the static background zeroed:
-        an imagination state carries both branches, not the first frames of its sequence)."""
-        zeros = state["deter"].new_zeros(*state["deter"].shape[:-1], *self.obs_shape)
-        return self._decoded(state, zeros)["joint"].clamp(0.0, 1.0)
-
 
 #: Build the Iso-Dream world model: ``factory(params, *, obs_shape, action_space)``.
 factory = IsoDreamWorldModel.factory

@@ -1,4 +1,6 @@
-"""Iso-Dream's networks (Pan et al. 2022; panmt/Iso-Dream ``dmc_carla_iso/networks.py``).
+"""Iso-Dream's configuration and networks (Pan et al. 2022; panmt/Iso-Dream ``dmc_carla_iso/networks.py``).
+
+* :class:`IsoDreamConfig`: the ``iso_dream`` plugin's fields (what each reads: :mod:`.iso_dream`).
 
 * :class:`SplitConvEncoder`: one CNN whose lower stages are shared and whose last two stages are
   three heads -- the action-conditioned half, the action-free half and the background head
@@ -11,18 +13,83 @@
   ``o = m1 * x_action + m2 * x_free + (1 - m1 - m2) * x_static``, ``m_i = sigmoid(logit_i)``.
 * :class:`StaticBackground`: the static image decoded from the first ``init_frame`` frames'
   background embeddings (``background_decoder(embed_back[:, :init_frame])``).
+* :class:`EmbedInputBranch`: the action-free branch of ``autoencoder: True`` (the reference's DMC
+  setting): no posterior, its GRU reads a frame's free embedding (``_inp_layers_free`` on
+  ``last_embed_free``) where the RSSM reads ``z_{t-1}``.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import torch
 import torch.nn.functional as F
+from pydantic import Field, model_validator
 from torch import Tensor, nn
 
+from .base import WorldModelConfig
 from .blocks import MIN_RESOLUTION, ConvDecoder, DenseNormAct, LayerNorm, check_image_shape, init_normal_fan_avg_
-from .branch import PosteriorTrunk
+from .branch import LatentBranch, PosteriorTrunk, State, expand_state
+from .distributions import mode_one_hot, straight_through
+
+
+class IsoDreamConfig(WorldModelConfig):
+    """Iso-Dream world model (defaults: DreamerV3 size S; Iso-Dream's DMC settings for its own terms)."""
+
+    variant: Literal["iso_dream"] = Field("iso_dream", description="model variant (Iso-Dream baseline)")
+    stoch: int = Field(32, ge=1, description="categorical latents of the action branch")
+    classes: int = Field(32, ge=2, description="classes per latent of the action branch")
+    deter: int = Field(512, ge=1, description="GRU units of the action branch")
+    hidden: int = Field(512, ge=1, description="dense units of the action branch")
+    free_stoch: int | None = Field(None, ge=1, description="latents of the action-free branch (None: stoch)")
+    free_classes: int | None = Field(None, ge=2, description="classes of the action-free branch (None: classes)")
+    free_deter: int | None = Field(None, ge=1, description="GRU units of the action-free branch (None: deter)")
+    free_hidden: int | None = Field(None, ge=1, description="dense units of the action-free branch (None: hidden)")
+    beta_dyn: float = Field(0.5, ge=0.0, description="dynamics KL weight of the action branch")
+    beta_rep: float = Field(0.1, ge=0.0, description="representation KL weight of the action branch")
+    beta_dyn_free: float | None = Field(None, ge=0.0, description="dynamics KL weight, free branch (None: beta_dyn)")
+    beta_rep_free: float | None = Field(None, ge=0.0, description="representation KL weight, free branch (None: beta_rep)")
+    action_scale: float = Field(1.0, ge=0.0, description="weight of the inverse-dynamics loss (Iso-Dream)")
+    init_frame: int = Field(10, ge=1, description="first frames of a sequence the static background is decoded from")
+    background_units: int = Field(256, ge=1, description="features of each frame's background embedding")
+    action_step: int = Field(50, ge=0, description="steps decoded from the action branch's posterior, then its prior")
+    free_step: int = Field(40, ge=0, description="steps decoded from the free branch's posterior, then its prior")
+    free_branch: Literal["autoencoder", "rssm"] | None = Field(
+        None,
+        description="action-free branch: 'autoencoder' (reference DMC: no posterior, its GRU reads the previous "
+        "frame's free embedding for free_step steps) or 'rssm' (reference CARLA: the full action-free RSSM); "
+        "None: rssm with rollout_policy, else autoencoder (the reference's two configs)",
+    )
+    rollout_policy: bool = Field(
+        False, description="CARLA: the actor and critic read an attention over `window` imagined action-free futures"
+    )
+    window: int = Field(5, ge=1, description="rollout_policy: free futures attended over (the current one first)")
+    attention_factor: int = Field(2, ge=1, description="rollout_policy: q/k/v width as a multiple of the feature width")
+    use_free: bool | None = Field(
+        None, description="reward and continuation read both branches (CARLA); None: as rollout_policy"
+    )
+
+    @property
+    def autoencoder(self) -> bool:
+        """The free branch is the reference DMC's autoencoder (``free_branch``, resolved)."""
+        return (self.free_branch or ("rssm" if self.rollout_policy else "autoencoder")) == "autoencoder"
+
+    @property
+    def heads_read_free(self) -> bool:
+        """``use_free``, resolved: the reward and continuation heads read both branches."""
+        return self.rollout_policy if self.use_free is None else self.use_free
+
+    @model_validator(mode="after")
+    def _rollout_policy_needs_the_rssm(self) -> IsoDreamConfig:
+        if self.rollout_policy and self.autoencoder:
+            raise ValueError(
+                "rollout_policy (Iso-Dream's CARLA attention over imagined action-free futures) needs "
+                "free_branch: rssm, the reference's CARLA setting (autoencoder: False); the autoencoder "
+                "free branch has no posterior to roll the futures out from"
+            )
+        return self
+
 
 #: the stages of each encoder head (the reference splits its 4-stage CNN after stage 2)
 HEAD_STAGES = 2
@@ -149,3 +216,91 @@ class StaticBackground(nn.Module):
         lead = context.shape[:-1]
         image = self.decoder(context.reshape(-1, context.shape[-1])).clamp(0.0, 1.0)
         return image.reshape(*lead, *image.shape[1:])
+
+
+class EmbedInput(PosteriorTrunk):
+    """The GRU input of the autoencoder free branch: ``Linear(no bias) + LayerNorm + SiLU`` of
+    ``embed[..., start:start + embed_size]`` (reference ``_inp_layers_free``, whose first layer is
+    ``Linear(embed, hidden)`` under ``autoencoder``). It stands where a branch's posterior trunk
+    stands, so the observe loop applies it to all ``B*T`` frames in one pass (:meth:`project_embed`);
+    it reads no per-step inputs."""
+
+    def __init__(self, embed_size: int, hidden: int, start: int) -> None:
+        super().__init__(0, embed_size, hidden)
+        del self.step_weight  # no per-step inputs: the GRU input is the embedding's alone
+        self.start, self.stop, self.embed_size = start, start + embed_size, embed_size
+
+    def project_embed(self, embed: Tensor) -> Tensor:
+        """``[..., E]`` -> ``[..., hidden]``: the GRU input read from that frame's free embedding."""
+        return self._activate(embed[..., self.start : self.stop])
+
+    def _activate(self, free_embed: Tensor) -> Tensor:
+        return F.silu(self.norm(F.linear(free_embed, self.embed_weight)))
+
+    def forward(self, step_inputs: Tensor, embed_projection: Tensor) -> Tensor:
+        """The GRU input is :meth:`project_embed`'s already."""
+        return embed_projection
+
+    def blank(self, like: Tensor) -> Tensor:
+        """``[1, hidden]``: the GRU input of a zero embedding (the reference's ``last_embed_free``
+        of zeros after ``free_step`` steps and in imagination)."""
+        return self._activate(like.new_zeros(1, self.embed_size))
+
+
+class EmbedInputBranch(LatentBranch):
+    """The action-free branch under ``autoencoder: True`` (reference ``RSSM`` with
+    ``config.autoencoder``): ``h'_t = GRU(h'_{t-1}, x_t)`` with ``x_t`` an :class:`EmbedInput` of the
+    previous frame's free embedding (or of zeros), ``z_t`` a straight-through sample of the prior
+    ``p(z_t | h'_t)``; there is no posterior (no ``img_in`` on ``z_{t-1}``, no ``obs_stats``).
+
+    Its state adds ``input`` (``[N, hidden]``): the ``x`` the next step's GRU reads."""
+
+    obs_out: EmbedInput
+
+    def __init__(self, *, stoch: int, classes: int, deter: int, hidden: int, embed_size: int, start: int,
+                 unimix: float) -> None:
+        super().__init__(stoch=stoch, classes=classes, deter=deter, hidden=hidden, action_size=0,
+                         posterior_step_size=deter, embed_size=embed_size, unimix=unimix)
+        del self.img_in, self.obs_stats  # the GRU reads the embedding; there is no posterior
+        self.obs_out = EmbedInput(embed_size, hidden, start)
+
+    def initial(self, batch_size: int) -> State:
+        """The learned initial state plus the GRU input of a zero embedding (no previous frame)."""
+        deter = torch.tanh(self.initial_deter).unsqueeze(0)
+        logit = self.prior_logits(deter)
+        state = {"deter": deter, "stoch": mode_one_hot(logit), "logit": logit, "input": self.obs_out.blank(deter)}
+        return expand_state(state, batch_size)
+
+    def prior_step(self, prev_input: Tensor, prev_deter: Tensor, noise: Tensor | None = None) -> State:
+        """``h'_t = GRU(h'_{t-1}, x)``, ``z_t ~ p(z_t | h'_t)`` (straight-through; ``noise``: its
+        :meth:`latent_noise`, drawn here if None): ``deter``, ``stoch``, ``logit``."""
+        deter = self.gru(prev_input, prev_deter)
+        logit, probs = self._distribution(self.img_stats, self.img_out(deter))
+        return {"deter": deter, "stoch": straight_through(probs, noise), "logit": logit}
+
+    def img_step(self, prev: State, prev_action: Tensor | None = None, noise: Tensor | None = None) -> State:
+        """One imagined step: the GRU reads a zero embedding (the reference's ``last_embed_free`` of
+        an imagined state is zeros)."""
+        blank = self.obs_out.blank(prev["deter"]).expand(prev["deter"].shape[0], -1)
+        return self.prior_step(blank, prev["deter"], noise)
+
+
+class Attention(nn.Module):
+    """Iso-Dream's attention over imagined action-free futures (reference ``networks.Attention``,
+    CARLA's ``rollout_policy``): ``q = W_q x``, ``k = W_k f``, ``v = W_v f`` (width ``factor x
+    features``), ``o = W_o softmax(q k^T / sqrt(width)) v + x`` for the action-branch feature ``x``
+    ``[..., F]`` and the window of free features ``f`` ``[..., W, F_free]`` (the reference's are of
+    one size; here ``F_free`` may differ). Any leading shape. PyTorch's default ``nn.Linear``
+    initialisation and biases, as the reference (DreamerV3 has no such layer)."""
+
+    def __init__(self, features: int, free_features: int, factor: int) -> None:
+        super().__init__()
+        width = factor * features
+        self.query, self.key = nn.Linear(features, width), nn.Linear(free_features, width)
+        self.value, self.out = nn.Linear(free_features, width), nn.Linear(width, features)
+        self.scale = 1.0 / math.sqrt(width)
+
+    def forward(self, action: Tensor, free: Tensor) -> Tensor:
+        """``[..., F]``, ``[..., W, F_free]`` -> ``[..., F]``."""
+        weights = torch.softmax(self.query(action).unsqueeze(-2) @ self.key(free).transpose(-1, -2) * self.scale, -1)
+        return self.out((weights @ self.value(free)).squeeze(-2)) + action
