@@ -2,7 +2,7 @@
 # Time a train step before (a git revision) and after (this working tree) a change, alternating the
 # two sides in one sitting on one machine, as every speed claim here must be measured.
 #
-#   bash scripts/bench_before_after.sh REV [OUT] [-- extra csdream bench options]
+#   bash scripts/bench_before_after.sh REV [OUT (default $TMPDIR/bench_before_after)] [-- extra bench options]
 #
 # REV is checked out into a temporary git worktree and run with PYTHONPATH pointing at its src/;
 # the working tree runs as installed. Per round, for each world model: REV, then the working tree.
@@ -15,11 +15,13 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 rev=${1:?usage: bash scripts/bench_before_after.sh REV [OUT] [-- bench options]}
 shift
-out=${1:-bench_before_after}
-[ $# -gt 0 ] && [ "$1" != "--" ] && shift
-[ "${1:-}" = "--" ] && shift
+out=${TMPDIR:-/tmp}/bench_before_after
+if [ $# -gt 0 ] && [ "$1" != "--" ]; then out=$1; shift; fi
+if [ "${1:-}" = "--" ]; then shift; fi
 bench_args=("$@")
-[ ${#bench_args[@]} -eq 0 ] && bench_args=(--precision fp32 --iters 3 --warmup 1 --env-steps 0 --replay-steps 0)
+if [ ${#bench_args[@]} -eq 0 ]; then
+  bench_args=(--precision fp32 --iters 3 --warmup 1 --env-steps 0 --replay-steps 0)
+fi
 preset=${PRESET:-walker_run_clean}
 world_models=${WORLD_MODELS:-csrssm rssm}
 rounds=${ROUNDS:-2}
