@@ -654,3 +654,21 @@ def test_report_option_aggregates_mid_sweep_from_the_manifest(tmp_path, recorder
 def test_report_of_a_folder_that_is_not_a_sweep(tmp_path):
     result = invoke("--report", str(tmp_path))
     assert result.exit_code == 2 and "is not a sweep" in result.stderr
+
+
+def test_a_run_stopped_while_exiting_after_it_finished_shows_done(tmp_path, monkeypatch):
+    """The sweep is stopped (SIGTERM) just as a run has written ``finished`` and is exiting: its
+    job ends "stopped", but the table reads the run's own record and shows it done."""
+    from csdream_cli.cli import ablate_report
+    from csdream_cli.launchers.base import Job, JobState, JobStatus
+
+    plan = sweep.plan_sweep(str(Path(__file__).parent / "fixtures" / "tiny_reach2d.yaml"), tmp_path / "sw",
+                            variants=["dreamer"], seeds=[0, 1], steps=10)
+    records = {0: sweep.RunState("finished", "finished", 10, 80.0), 1: sweep.RunState("unfinished", "stopped", 4, 30.0)}
+    monkeypatch.setattr(ablate_report, "run_state", lambda run_dir, steps: records[int(str(run_dir)[-1])])
+    progress = ablate_report.SweepProgress(plan, {run.name: sweep.RunState("new", None, -1, None) for run in plan.runs})
+    progress.update([JobStatus(Job(run.name, ["true"], tmp_path / f"{run.name}.log"), state=JobState.STOPPED)
+                     for run in plan.runs])
+    table = progress.render()
+    states = list(table.columns[1].cells)
+    assert "done" in states[0] and "stopped" in states[1] and table.title == "1 done, 1 stopped"

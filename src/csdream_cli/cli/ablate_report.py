@@ -119,8 +119,10 @@ class SweepProgress:
             table.add_column(column, no_wrap=True, justify="right" if column in ("step", "return") else "left")
         for run in self.plan.runs:
             state = self._state(run)
-            counts[state] = counts.get(state, 0) + 1
             info = self._refresh(run, state)
+            if state == "stopped" and info.status == "finished":
+                state = "done"  # stopped while exiting after its last write: its run.json says finished
+            counts[state] = counts.get(state, 0) + 1
             step = f"{max(info.last_step, 0)}/{run.steps}"
             ret = "" if info.last_return is None else f"{info.last_return:.1f}"
             table.add_row(run.name, self._label(run, state), step, ret)
