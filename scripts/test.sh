@@ -19,8 +19,9 @@ mypy_pid=$!
 # workers (one per core of the 2-core machines; tests/conftest.py gives each one torch thread).
 # --dist loadfile keeps a test file on one worker, so a module's shared fixtures (a trained run,
 # the CLI commands of test_failure_classes.py) are built once. -p no:xdist runs it serially.
+# --durations prints the slowest tests, so a CI log shows where the suite's minutes go.
 status=0
-python3 -m pytest -q -n 2 --dist loadfile tests plugins/csdream-pybullet/tests plugins/csdream-atari/tests plugins/csdream-carla/tests "$@" || status=$?
+python3 -m pytest -q -n 2 --dist loadfile --durations=30 tests plugins/csdream-pybullet/tests plugins/csdream-atari/tests plugins/csdream-carla/tests "$@" || status=$?
 mypy_status=0
 wait "$mypy_pid" || mypy_status=$?
 echo "type check (mypy):"

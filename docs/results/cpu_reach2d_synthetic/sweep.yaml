@@ -1,15 +1,15 @@
 format: 1
-written: '2026-12-21T16:19:31+00:00'
+written: '2026-12-21T19:08:20+00:00'
 launch:
   launcher: local
   jobs: 2
   max_retries: 2
 preset: cpu_reach2d_synthetic
 variants:
-- dreamer
 - csdreamer
 - no_mi
 - no_cd
+- dreamer
 lambdas:
 - 1.0
 lambdas_from: preset
@@ -20,90 +20,6 @@ seeds:
 steps: 10000
 overrides: []
 runs:
-- name: dreamer-seed0
-  variant: dreamer
-  lambda_mi: null
-  seed: 0
-  dir: dreamer-seed0
-  config: configs/dreamer-seed0.yaml
-  log: dreamer-seed0/train.log
-  overrides:
-  - 'world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'
-  - seed=0
-  - train.steps=10000
-  command:
-  - /root/.pyenv/versions/3.11.7/bin/python
-  - -m
-  - csdream_cli
-  - train
-  - --preset
-  - cpu_reach2d_synthetic
-  - --set
-  - 'world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'
-  - --steps
-  - '10000'
-  - --seed
-  - '0'
-  - --run-dir
-  - /work/sweeps/cpu_reach2d_synthetic/dreamer-seed0
-  - --no-progress
-  command_line: '/root/.pyenv/versions/3.11.7/bin/python -m csdream_cli train --preset cpu_reach2d_synthetic --set ''world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'' --steps 10000 --seed 0 --run-dir /work/sweeps/cpu_reach2d_synthetic/dreamer-seed0 --no-progress'
-- name: dreamer-seed1
-  variant: dreamer
-  lambda_mi: null
-  seed: 1
-  dir: dreamer-seed1
-  config: configs/dreamer-seed1.yaml
-  log: dreamer-seed1/train.log
-  overrides:
-  - 'world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'
-  - seed=1
-  - train.steps=10000
-  command:
-  - /root/.pyenv/versions/3.11.7/bin/python
-  - -m
-  - csdream_cli
-  - train
-  - --preset
-  - cpu_reach2d_synthetic
-  - --set
-  - 'world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'
-  - --steps
-  - '10000'
-  - --seed
-  - '1'
-  - --run-dir
-  - /work/sweeps/cpu_reach2d_synthetic/dreamer-seed1
-  - --no-progress
-  command_line: '/root/.pyenv/versions/3.11.7/bin/python -m csdream_cli train --preset cpu_reach2d_synthetic --set ''world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'' --steps 10000 --seed 1 --run-dir /work/sweeps/cpu_reach2d_synthetic/dreamer-seed1 --no-progress'
-- name: dreamer-seed2
-  variant: dreamer
-  lambda_mi: null
-  seed: 2
-  dir: dreamer-seed2
-  config: configs/dreamer-seed2.yaml
-  log: dreamer-seed2/train.log
-  overrides:
-  - 'world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'
-  - seed=2
-  - train.steps=10000
-  command:
-  - /root/.pyenv/versions/3.11.7/bin/python
-  - -m
-  - csdream_cli
-  - train
-  - --preset
-  - cpu_reach2d_synthetic
-  - --set
-  - 'world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'
-  - --steps
-  - '10000'
-  - --seed
-  - '2'
-  - --run-dir
-  - /work/sweeps/cpu_reach2d_synthetic/dreamer-seed2
-  - --no-progress
-  command_line: '/root/.pyenv/versions/3.11.7/bin/python -m csdream_cli train --preset cpu_reach2d_synthetic --set ''world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'' --steps 10000 --seed 2 --run-dir /work/sweeps/cpu_reach2d_synthetic/dreamer-seed2 --no-progress'
 - name: csdreamer-lambda1-seed0
   variant: csdreamer
   lambda_mi: 1.0
@@ -410,3 +326,87 @@ runs:
   - /work/sweeps/cpu_reach2d_synthetic/no_cd-seed2
   - --no-progress
   command_line: /root/.pyenv/versions/3.11.7/bin/python -m csdream_cli train --preset cpu_reach2d_synthetic --set world_model.name=csrssm --set world_model.variant=no_cd --set world_model.lambda_mi=0.0 --steps 10000 --seed 2 --run-dir /work/sweeps/cpu_reach2d_synthetic/no_cd-seed2 --no-progress
+- name: dreamer-seed0
+  variant: dreamer
+  lambda_mi: null
+  seed: 0
+  dir: dreamer-seed0
+  config: configs/dreamer-seed0.yaml
+  log: dreamer-seed0/train.log
+  overrides:
+  - 'world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'
+  - seed=0
+  - train.steps=10000
+  command:
+  - /root/.pyenv/versions/3.11.7/bin/python
+  - -m
+  - csdream_cli
+  - train
+  - --preset
+  - cpu_reach2d_synthetic
+  - --set
+  - 'world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'
+  - --steps
+  - '10000'
+  - --seed
+  - '0'
+  - --run-dir
+  - /work/sweeps/cpu_reach2d_synthetic/dreamer-seed0
+  - --no-progress
+  command_line: '/root/.pyenv/versions/3.11.7/bin/python -m csdream_cli train --preset cpu_reach2d_synthetic --set ''world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'' --steps 10000 --seed 0 --run-dir /work/sweeps/cpu_reach2d_synthetic/dreamer-seed0 --no-progress'
+- name: dreamer-seed1
+  variant: dreamer
+  lambda_mi: null
+  seed: 1
+  dir: dreamer-seed1
+  config: configs/dreamer-seed1.yaml
+  log: dreamer-seed1/train.log
+  overrides:
+  - 'world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'
+  - seed=1
+  - train.steps=10000
+  command:
+  - /root/.pyenv/versions/3.11.7/bin/python
+  - -m
+  - csdream_cli
+  - train
+  - --preset
+  - cpu_reach2d_synthetic
+  - --set
+  - 'world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'
+  - --steps
+  - '10000'
+  - --seed
+  - '1'
+  - --run-dir
+  - /work/sweeps/cpu_reach2d_synthetic/dreamer-seed1
+  - --no-progress
+  command_line: '/root/.pyenv/versions/3.11.7/bin/python -m csdream_cli train --preset cpu_reach2d_synthetic --set ''world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'' --steps 10000 --seed 1 --run-dir /work/sweeps/cpu_reach2d_synthetic/dreamer-seed1 --no-progress'
+- name: dreamer-seed2
+  variant: dreamer
+  lambda_mi: null
+  seed: 2
+  dir: dreamer-seed2
+  config: configs/dreamer-seed2.yaml
+  log: dreamer-seed2/train.log
+  overrides:
+  - 'world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'
+  - seed=2
+  - train.steps=10000
+  command:
+  - /root/.pyenv/versions/3.11.7/bin/python
+  - -m
+  - csdream_cli
+  - train
+  - --preset
+  - cpu_reach2d_synthetic
+  - --set
+  - 'world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'
+  - --steps
+  - '10000'
+  - --seed
+  - '2'
+  - --run-dir
+  - /work/sweeps/cpu_reach2d_synthetic/dreamer-seed2
+  - --no-progress
+  command_line: '/root/.pyenv/versions/3.11.7/bin/python -m csdream_cli train --preset cpu_reach2d_synthetic --set ''world_model={name: rssm, variant: dreamer, stoch: 8, classes: 8, deter: 64, hidden: 64, cnn_depth: 16, mlp_units: 64, lr: 0.001}'' --steps 10000 --seed 2 --run-dir /work/sweeps/cpu_reach2d_synthetic/dreamer-seed2 --no-progress'

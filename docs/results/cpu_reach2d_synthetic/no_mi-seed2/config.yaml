@@ -1,0 +1,106 @@
+description: CPU-scale denoising benchmark, reach2d behind the synthetic distractor
+  (6 shapes), 10K steps
+seed: 2
+device: auto
+simulator:
+  name: reach2d
+  image_size: 16
+  episode_length: 100
+  action_repeat: 1
+  speed: 0.08
+  target: center
+  disc_radius: 0.2
+  distractor:
+    name: synthetic
+    compositor: segmentation
+    grayscale: false
+    advance: agent_step
+    split_ratio: null
+    ground_plane_alpha: null
+    skybox_face_size: null
+    num_videos: 8
+    frames_per_video: 300
+    dataset_seed: 0
+    num_shapes: 6
+    playback: continuous
+    total_frames: 1000
+    contrast: 1.0
+world_model:
+  name: csrssm
+  cnn_depth: 16
+  mlp_units: 64
+  mlp_layers: 2
+  unimix: 0.01
+  kl_free: 1.0
+  image_scale: 1.0
+  reward_scale: 1.0
+  cont_scale: 1.0
+  lr: 0.001
+  eps: 1.0e-08
+  grad_clip: 1000.0
+  reward_bins: 255
+  cnn_chunk_frames: 256
+  variant: no_mi
+  s_stoch: 8
+  s_classes: 8
+  s_deter: 64
+  s_hidden: 64
+  c_stoch: 8
+  c_classes: 8
+  c_deter: 64
+  c_hidden: 64
+  beta_dyn_s: 0.5
+  beta_rep_s: 0.1
+  beta_dyn_c: 0.5
+  beta_rep_c: 0.1
+  lambda_mi: 0.0
+  mi_estimator: c_hidden
+agent:
+  horizon: 15
+  discount: 0.9
+  return_lambda: 0.95
+  entropy: 0.0003
+  actor_lr: 0.0001
+  critic_lr: 0.0001
+  ac_eps: 1.0e-05
+  ac_grad_clip: 100.0
+  slow_critic_fraction: 0.02
+  slow_critic_update: 1
+  slow_reg: 1.0
+  retnorm_decay: 0.99
+  retnorm_limit: 1.0
+  retnorm_low: 5.0
+  retnorm_high: 95.0
+  actor_min_std: 0.1
+  actor_max_std: 1.0
+  actor_unimix: 0.01
+  mlp_units: 64
+  mlp_layers: 2
+  critic_bins: 255
+  actor_grad: auto
+  precision: auto
+  compile: steps
+  cuda_graph: false
+train:
+  steps: 10000
+  train_ratio: 128.0
+  batch_size: 16
+  batch_length: 16
+  prefill: 500
+  replay_capacity: 100000
+  replay_memmap: false
+  eval_every: 1000
+  eval_episodes: 10
+  eval_policy: sample
+  random_baseline_episodes: 10
+  checkpoint_every: 2000
+  keep_checkpoints: 3
+  log_every: 1000
+  threads: 1
+  keep_freed_memory: true
+  max_bad_updates: 10
+  loggers:
+  - jsonl
+  - tensorboard
+  tracker_project: csdream
+  wandb_mode: offline
