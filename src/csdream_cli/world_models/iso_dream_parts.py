@@ -298,9 +298,9 @@ class Attention(nn.Module):
         width = factor * features
         self.query, self.key = nn.Linear(features, width), nn.Linear(free_features, width)
         self.value, self.out = nn.Linear(free_features, width), nn.Linear(width, features)
-        self.scale = 1.0 / math.sqrt(width)
 
     def forward(self, action: Tensor, free: Tensor) -> Tensor:
-        """``[..., F]``, ``[..., W, F_free]`` -> ``[..., F]``."""
-        weights = torch.softmax(self.query(action).unsqueeze(-2) @ self.key(free).transpose(-1, -2) * self.scale, -1)
-        return self.out((weights @ self.value(free)).squeeze(-2)) + action
+        """``[..., F]``, ``[..., W, F_free]`` -> ``[..., F]`` (one query per state; PyTorch's
+        attention scales by ``1 / sqrt(width)``, the query's width)."""
+        attended = F.scaled_dot_product_attention(self.query(action).unsqueeze(-2), self.key(free), self.value(free))
+        return self.out(attended.squeeze(-2)) + action
