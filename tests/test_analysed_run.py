@@ -1,6 +1,7 @@
 """How ``csdream eval``, ``probe`` and ``visualize`` open the run they analyse
-(:func:`csdream_cli.cli.common.open_analysed_run`): the device, the folder, the output folder, the
-checkpoint, then each command's own simulator seed."""
+(:func:`csdream_cli.cli.common.open_analysed_run`): the device's name, the folder, the output folder,
+the device itself (torch is imported from here on), the checkpoint, then each command's own
+simulator seed."""
 
 from __future__ import annotations
 
@@ -37,6 +38,19 @@ def test_the_device_is_checked_before_the_folder(tmp_path):
         open_analysed_run(tmp_path / "missing", "tpu")
     with pytest.raises(RunDirError, match="does not exist"):
         open_analysed_run(tmp_path / "missing", "cpu")
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without a CUDA GPU")
+def test_a_gpu_that_is_not_there_is_refused_after_the_folders_and_before_the_checkpoint(tmp_path):
+    cfg = validate(resolve_dict(TINY, SHORT))
+    path = RunDir.create(tmp_path / "run", cfg.to_yaml(), {}).path  # no checkpoint yet
+    analysed = open_analysed_run(path, "cuda")  # a device name: checked without torch
+    (path / "eval").write_text("")
+    with pytest.raises(CsdreamError, match="exists and is not a folder"):
+        analysed.load("eval", "latest")
+    (path / "eval").unlink()
+    with pytest.raises(CsdreamError, match="--device cuda was requested but no CUDA GPU is available"):
+        analysed.load("eval", "latest")
 
 
 def test_the_output_folder_is_checked_before_the_checkpoint_is_looked_for(tmp_path):

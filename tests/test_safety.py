@@ -135,8 +135,10 @@ def test_only_the_selected_distractor_plugin_is_imported(after_load_config):
 
 
 def test_only_the_selected_world_model_plugin_is_imported(after_load_config):
-    assert "csdream_cli.world_models.csrssm" in after_load_config
-    assert "csdream_cli.world_models.rssm" not in after_load_config
+    assert "csdream_cli.world_models.plugins.csrssm" in after_load_config
+    assert "csdream_cli.world_models.plugins.rssm" not in after_load_config
+    # its model module (torch) is imported when a model is built, not to validate a config
+    assert "csdream_cli.world_models.csrssm" not in after_load_config
 
 
 def test_listing_plugins_imports_them_and_selecting_one_imports_only_it():

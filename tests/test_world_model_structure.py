@@ -415,4 +415,6 @@ def test_a_world_models_factory_builds_it_from_its_config():
     wm = csrssm.CsRSSMWorldModel.factory(cfg, obs_shape=OBS, action_space=ACTIONS)
     assert type(wm) is csrssm.CsRSSMWorldModel and wm.config is cfg
     assert wm.obs_shape == OBS and wm.action_size == 3
-    assert csrssm.PLUGIN.factory == csrssm.CsRSSMWorldModel.factory and rssm.PLUGIN.factory == rssm.RSSMWorldModel.factory
+    assert csrssm.factory == csrssm.CsRSSMWorldModel.factory and rssm.factory == rssm.RSSMWorldModel.factory
+    # the plugins' factories import these (test_torch_free_config.py)
+    assert csrssm.PLUGIN.factory.load() is csrssm.factory and rssm.PLUGIN.factory.load() is rssm.factory

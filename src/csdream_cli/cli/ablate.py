@@ -19,7 +19,6 @@ import typer
 from rich.live import Live
 
 from .. import registry
-from ..analysis import aggregate
 from ..config.variants import find_variant
 from ..errors import ConfigError, non_negative_number
 from ..launchers import (
@@ -231,8 +230,10 @@ def check_sweep_folder(plan: SweepPlan) -> None:
     """Refuse, before anything is written, a sweep folder that cannot be written (a file in its
     place, a read-only place) or whose files and folders lead outside it (a symlinked ``configs/``,
     run folder or ``train.log``)."""
+    from ..analysis.aggregate import REPORT  # (numpy, statistics: imported when a sweep runs)
+
     check_writable(plan.sweep_dir)
-    names = [CONFIGS, MANIFEST, LOCK, aggregate.REPORT, ".submitit", ".ray"]
+    names = [CONFIGS, MANIFEST, LOCK, REPORT, ".submitit", ".ray"]
     for run in plan.runs:
         names += [f"{CONFIGS}/{run.name}.yaml", run.name, f"{run.name}/{TRAIN_LOG}"]
     check_inside(plan.sweep_dir, names, SWEEP_FOLDER)

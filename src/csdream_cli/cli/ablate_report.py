@@ -15,7 +15,6 @@ from rich import box
 from rich.markup import escape
 from rich.table import Table
 
-from ..analysis import aggregate
 from ..launchers import JobStatus
 from ..rundir import check_writable, inside
 from ..sweep import DEFAULT_TRAIN_COMMAND, RunSpec, RunState, SweepPlan, run_state
@@ -195,6 +194,8 @@ def improvement_table(summary: dict[str, Any]) -> Table | None:
 
 def print_report(sweep_dir: Path) -> dict[str, Any]:
     """Aggregate ``sweep_dir`` into its ``report/`` folder and print the tables and the files."""
+    from ..analysis import aggregate  # (numpy, statistics: imported when a report is made)
+
     check_writable(inside(sweep_dir, aggregate.REPORT, SWEEP_FOLDER))  # before the statistics are computed
     summary = aggregate.report(sweep_dir)
     console.print(summary_table(summary))

@@ -8,6 +8,7 @@ from typing import Any
 import typer
 
 from .. import registry
+from ..config import resolve_dict
 from ..errors import ConfigError, did_you_mean
 from ..hardware import PRECISIONS
 from .common import console, handle_errors, set_option
@@ -52,7 +53,6 @@ def bench(
     as_json: bool = typer.Option(False, "--json", help="also print everything as one JSON line"),
 ) -> None:
     """Benchmark one full train step (world model + behaviour) of a preset on this machine."""
-    from ..bench import run_benchmark
     from ..config.agent import COMPILE_MODES
 
     models = registry.names("world_model")
@@ -63,6 +63,9 @@ def bench(
         raise ConfigError(f"--compile '{compile}' is not off, modules or steps{did_you_mean(compile, COMPILE_MODES)}")
     if precision is not None and precision not in PRECISIONS:
         raise ConfigError(f"--precision '{precision}' is not auto, fp32 or bf16{did_you_mean(precision, PRECISIONS)}")
+    resolve_dict(preset)  # a missing, unreadable or malformed preset: one line, before torch is imported
+    from ..bench import run_benchmark  # imports torch
+
     result = run_benchmark(preset, world_model, precision, device, iters, warmup, overrides, env_steps,
                            threads, log=lambda msg: console.print(msg, highlight=False), compile=compile,
                            replay_steps=replay_steps, replay_memmap=replay_memmap, op_breakdown=op_breakdown,

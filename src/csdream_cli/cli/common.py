@@ -146,7 +146,17 @@ class AnalysedRun:
     the device the command computes on. :func:`open_analysed_run` makes one."""
 
     run: RunDir
-    device: torch.device
+    #: ``--device`` as given (a known name: :func:`check_device_name`)
+    device_name: str
+
+    @functools.cached_property
+    def device(self) -> torch.device:
+        """``--device`` resolved, when first asked (by :meth:`load_checkpoint` at the latest): this
+        imports torch, so the command's own checks before it are one line without torch; a GPU
+        that is not there is one line too."""
+        from ..training.device import resolve_device
+
+        return resolve_device(self.device_name)
 
     def load(self, output: str, checkpoint: str | int) -> tuple[Path, LoadedRun]:
         """Check that the run's folder ``output`` can be written (a file in its place, a read-only
@@ -157,20 +167,28 @@ class AnalysedRun:
 
     def load_checkpoint(self, checkpoint: str | int) -> LoadedRun:
         """The run's config and checkpoint ``checkpoint`` (``latest`` or an env step) in a fresh
-        agent on the device."""
+        agent on the device (resolved first: :attr:`device`)."""
         from ..training.build import load_run
 
         return load_run(self.run.path, checkpoint, self.device)
 
 
-def open_analysed_run(run_dir: Path, device: str) -> AnalysedRun:
-    """Resolve ``--device`` and open ``run_dir``: each a one-line error if it cannot be used. The
-    command checks its own options next, then calls :meth:`AnalysedRun.load`."""
-    from ..rundir import RunDir
-    from ..training.device import resolve_device
+def check_device_name(name: str) -> str:
+    """``name`` if it names a device (``auto``, ``cpu``, ``cuda``, ``cuda:N``, ``mps``), checked
+    without torch; whether that device is there is :func:`~csdream_cli.training.device.resolve_device`'s."""
+    if name in ("auto", "cpu", "mps") or name.startswith("cuda"):
+        return name
+    raise CsdreamError(f"unknown device '{name}'; use auto, cpu, cuda, cuda:N or mps")
 
-    torch_device = resolve_device(device)
-    return AnalysedRun(RunDir.open(run_dir), torch_device)
+
+def open_analysed_run(run_dir: Path, device: str) -> AnalysedRun:
+    """Check the ``--device`` name and open ``run_dir``: each a one-line error if it cannot be used.
+    The command checks its own options next, then calls :meth:`AnalysedRun.load`, which resolves
+    the device (torch is imported from there on)."""
+    from ..rundir import RunDir
+
+    name = check_device_name(device)
+    return AnalysedRun(RunDir.open(run_dir), name)
 
 
 def command_simulator(cfg: ResolvedConfig, command: str, seed: int, split: str = "eval") -> gym.Env:

@@ -74,11 +74,12 @@ def evaluate(
     from ..seeding import episode_seed
 
     analysed = open_analysed_run(run_dir, device)
-    run, torch_device = analysed.run, analysed.device
+    run = analysed.run
     cfg = validate(run.config_dict())
     _check_split(cfg, distractor_split)
     policy = _policy(policy, explore, cfg.train.eval_policy)
     _, loaded = analysed.load("eval", checkpoint)
+    torch_device = analysed.device
     seed = cfg.seed if seed is None else seed
     import torch
 

@@ -77,13 +77,14 @@ def train(
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show the progress bar"),
 ) -> None:
     """Train a world model and agent; running the same command again resumes from the last checkpoint."""
+    cfg, path, resuming = resolve_run(preset, overrides, run_dir, seed, steps, device)
+    if not resuming:  # (a run to resume was checked when resolve_run opened it)
+        RunDir.check_new(path)
+    # torch is imported only now: a bad config, preset or run folder is one line without it
     from ..training.device import resolve_device
     from ..training.loop import Trainer
 
-    cfg, path, resuming = resolve_run(preset, overrides, run_dir, seed, steps, device)
     torch_device = resolve_device(cfg.device)
-    if not resuming:  # (a run to resume was checked when resolve_run opened it)
-        RunDir.check_new(path)
     # Build the simulator and the agent, and read the checkpoint to resume, before anything is
     # written: a missing video folder, an image size the encoder cannot take or a checkpoint of
     # another world model fails here, leaving no half-made run folder and an existing one as it was.

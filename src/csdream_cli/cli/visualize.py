@@ -51,19 +51,19 @@ def visualize(
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
 ) -> None:
     """Write visualize/<step>.png (rows: truth, joint, c only, s only, imagined; labelled) and an MP4 of the rows."""
-    from ..analysis.visualize import ROW_NAMES, labelled_grid, reconstruction_rows, side_by_side_frames
-    from ..media import write_mp4, write_png
-    from ..seeding import episode_seed
-    from ..training.evaluate import rollout
-
     check_timesteps(timesteps)
     analysed = open_analysed_run(run_dir, device)
-    torch_device = analysed.device
     out, loaded = analysed.load("visualize", checkpoint)
     bad = [t for t in check_timesteps(timesteps) or [] if t >= length]
     if bad:
         raise ConfigError(f"--timesteps {','.join(map(str, bad))}: beyond --length {length} "
                           f"(the trajectory has steps 0..{length - 1} at most)")
+    from ..analysis.visualize import ROW_NAMES, labelled_grid, reconstruction_rows, side_by_side_frames
+    from ..media import write_mp4, write_png
+    from ..seeding import episode_seed
+    from ..training.evaluate import rollout
+
+    torch_device = analysed.device
     env = command_simulator(loaded.cfg, "visualize", seed)
     try:
         episode = rollout(loaded.agent, env, seed=episode_seed(seed, "visualize", 0), record=True, device=torch_device)

@@ -28,37 +28,22 @@ from __future__ import annotations
 
 import gymnasium
 import torch
-from pydantic import Field, model_validator
 from torch import Tensor, nn
 
-from ..registry import Variant, WorldModelPlugin
 from .base import TERMINAL_KEY, Batch, Noise, flatten_batch
 from .blocks import DenseNormAct, output_linear, to_compute_dtype
 from .branch import State
-from .csrssm import PLUGIN as CSRSSM_PLUGIN
-from .csrssm import CsRSSMConfig, collider_kl_terms
+from .csrssm import collider_kl_terms
 from .distributions import categorical_kl, one_hot_noise, straight_through, unimix_logits
 from .elbo import ElboWorldModel, LossTerms
-from .transformer import STREAM_KEYS, LatentHead, TransformerStream, width_problem
-from .tssm import TransformerFields, step_noises
+from .plugins.cstssm import PLUGIN, CsTSSMConfig  # the config and PLUGIN, torch-free
+from .transformer import STREAM_KEYS, LatentHead, TransformerStream
+from .tssm import step_noises
+
+__all__ = ["C_PREFIX", "PLUGIN", "CsTSSMConfig", "CsTSSMWorldModel", "factory", "stream_state"]
 
 #: State keys of the task-irrelevant stream (its stream keys with this prefix).
 C_PREFIX = "c_"
-
-
-class CsTSSMConfig(CsRSSMConfig, TransformerFields):
-    """CsTSSM world model: csrssm's latent sizes, weights and variants, TSSM's transformer settings."""
-
-    s_deter: int = Field(512, ge=2, description="width of h^s_t, the s-transformer's units")
-    c_deter: int = Field(512, ge=2, description="width of h^c_t, the c-transformer's units (Atari 128)")
-
-    @model_validator(mode="after")
-    def _heads_fit(self) -> CsTSSMConfig:
-        for name, width in (("s_deter", self.s_deter), ("c_deter", self.c_deter)):
-            problem = width_problem(name, width, self.heads)
-            if problem:
-                raise ValueError(problem)
-        return self
 
 
 def stream_state(state: State, prefix: str = "") -> State:
@@ -226,18 +211,3 @@ class CsTSSMWorldModel(ElboWorldModel):
 
 #: Build the CsTSSM world model: ``factory(params, *, obs_shape, action_space)``.
 factory = CsTSSMWorldModel.factory
-
-
-PLUGIN = WorldModelPlugin(
-    name="cstssm",
-    config=CsTSSMConfig,
-    factory=factory,
-    description="Collider-structure TSSM (CsTransDreamer, App. E.7): two causal transformers, parallel collider inference",
-    # csrssm owns the names csdreamer/no_mi/no_cd; the same ablations (D.3) under TransDreamer names
-    variants=(
-        Variant("cstransdreamer", "CsTransDreamer", {"variant": "csdreamer"}, lambda_key="lambda_mi"),
-        Variant("cstransdreamer_no_mi", "CsTransDreamer w/o MI", {"variant": "no_mi", "lambda_mi": 0.0}),
-        Variant("cstransdreamer_no_cd", "CsTransDreamer w/o CD", {"variant": "no_cd", "lambda_mi": 0.0}),
-    ),
-    size_keys=CSRSSM_PLUGIN.size_keys,  # its config is csrssm's: the same keys for the shared sizes
-)

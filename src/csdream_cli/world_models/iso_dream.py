@@ -102,7 +102,6 @@ import gymnasium
 import torch
 from torch import Tensor, nn
 
-from ..registry import Variant, WorldModelPlugin
 from .base import Batch, flatten_batch
 from .blocks import MLP, output_linear, to_compute_dtype
 from .branch import LatentBranch, State, reset_where_first
@@ -113,12 +112,12 @@ from .iso_dream_parts import (
     Attention,
     EmbedInputBranch,
     EmbedSliceTrunk,
-    IsoDreamConfig,
     MaskDecoder,
     SplitConvEncoder,
     StaticBackground,
 )
 from .iso_dream_rollout import FREE_PREFIX, STATIC_KEY, WINDOW_KEY, IsoDreamImagination
+from .plugins.iso_dream import PLUGIN, IsoDreamConfig  # the config and PLUGIN, torch-free
 
 __all__ = ["FREE_PREFIX", "STATIC_KEY", "WINDOW_KEY", "IsoDreamConfig", "IsoDreamWorldModel", "PLUGIN", "factory"]
 
@@ -389,16 +388,3 @@ class IsoDreamWorldModel(IsoDreamImagination, FilteringWorldModel):
 
 #: Build the Iso-Dream world model: ``factory(params, *, obs_shape, action_space)``.
 factory = IsoDreamWorldModel.factory
-
-
-PLUGIN = WorldModelPlugin(
-    name="iso_dream",
-    config=IsoDreamConfig,
-    factory=factory,
-    description="Iso-Dream (Pan et al. 2022): action-conditioned and action-free branches, "
-    "inverse dynamics, three-way mask decoder (DreamerV3 backbone)",
-    variants=(Variant("iso_dream", "Iso-Dream", {"variant": "iso_dream"}),),
-    # the action branch (the policy's) is what a single-latent RSSM's sizes map onto
-    size_keys={"stoch": "stoch", "classes": "classes", "deter": "deter", "hidden": "hidden",
-               "beta_dyn": "beta_dyn", "beta_rep": "beta_rep"},
-)

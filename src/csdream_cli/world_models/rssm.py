@@ -8,32 +8,19 @@ continuation heads on ``[h_t, z_t]``; loss = ELBO with KL balancing and free bit
 
 from __future__ import annotations
 
-from typing import Literal
-
 import gymnasium
 import torch
-from pydantic import Field
 from torch import Tensor
 
-from ..registry import Variant, WorldModelPlugin
-from .base import Batch, WorldModelConfig
+from .base import Batch
 from .branch import LatentBranch, State, reset_where_first
 from .distributions import categorical_entropy, kl_balance
 from .elbo import ElboWorldModel, LossTerms
 from .filtering import FilteringWorldModel
 from .imagination import PolicyBranchImagination
+from .plugins.rssm import PLUGIN, RSSMConfig  # the config and PLUGIN, torch-free
 
-
-class RSSMConfig(WorldModelConfig):
-    """DreamerV3 v1 RSSM world model (defaults: size S, ``dmc_vision``)."""
-
-    variant: Literal["dreamer"] = Field("dreamer", description="model variant (DreamerV3 baseline)")
-    stoch: int = Field(32, ge=1, description="number of categorical latents")
-    classes: int = Field(32, ge=2, description="classes per categorical latent")
-    deter: int = Field(512, ge=1, description="GRU recurrent units")
-    hidden: int = Field(512, ge=1, description="units of the RSSM's dense layers")
-    beta_dyn: float = Field(0.5, ge=0.0, description="weight of the dynamics KL (trains the prior)")
-    beta_rep: float = Field(0.1, ge=0.0, description="weight of the representation KL (trains the posterior)")
+__all__ = ["PLUGIN", "RSSMConfig", "RSSMWorldModel", "factory"]
 
 
 class RSSMWorldModel(FilteringWorldModel, PolicyBranchImagination, ElboWorldModel):
@@ -113,12 +100,3 @@ class RSSMWorldModel(FilteringWorldModel, PolicyBranchImagination, ElboWorldMode
 
 #: Build the DreamerV3 RSSM world model: ``factory(params, *, obs_shape, action_space)``.
 factory = RSSMWorldModel.factory
-
-
-PLUGIN = WorldModelPlugin(
-    name="rssm",
-    config=RSSMConfig,
-    factory=factory,
-    description="DreamerV3 RSSM world model (v1, size S): the Dreamer baseline",
-    variants=(Variant("dreamer", "Dreamer", {"variant": "dreamer"}),),
-)

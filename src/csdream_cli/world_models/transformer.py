@@ -48,6 +48,7 @@ from . import branch
 from .blocks import DenseNormAct, LayerNorm, init_normal_fan_avg_, output_linear
 from .branch import State, clip_action, expand_state
 from .distributions import unimix_probs
+from .plugins.transformer_fields import width_problem as width_problem  # torch-free, re-exported here
 
 #: base of the rotary frequencies (TransDreamer's sinusoidal ``PositionalEmbedding``: 10000)
 ROPE_BASE = 10000.0
@@ -55,14 +56,6 @@ ROPE_BASE = 10000.0
 FF_MULT = 2
 #: the keys of a stream's state (a CsTSSM prefixes its c-stream's)
 STREAM_KEYS = ("deter", "stoch", "logit", "keys", "values", "valid")
-
-
-def width_problem(name: str, width: int, heads: int) -> str | None:
-    """Why a transformer of ``width`` units cannot have ``heads`` heads (None if it can): each head
-    needs an even number of units (rotary pairs)."""
-    if width % heads or (width // heads) % 2:
-        return f"{name} ({width}) must be a multiple of 2 x heads ({heads}): each head rotates pairs of units"
-    return None
 
 
 def rope_tables(positions: Tensor, head_dim: int) -> tuple[Tensor, Tensor]:

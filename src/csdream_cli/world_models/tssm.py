@@ -28,50 +28,20 @@ episode's start (TransDreamer: one random start index per batch, imagined to the
 
 from __future__ import annotations
 
-from typing import Literal
-
 import gymnasium
 import torch
-from pydantic import Field, model_validator
 from torch import Tensor
 
-from ..registry import Variant, WorldModelPlugin
-from .base import TERMINAL_KEY, Batch, Noise, WorldModelConfig, flatten_batch
+from .base import TERMINAL_KEY, Batch, Noise, flatten_batch
 from .blocks import to_compute_dtype
 from .branch import State
 from .distributions import categorical_entropy, kl_balance, one_hot_noise, straight_through
 from .elbo import ElboWorldModel, LossTerms
-from .transformer import STREAM_KEYS, LatentHead, TransformerStream, width_problem
+from .plugins.transformer_fields import TransformerFields
+from .plugins.tssm import PLUGIN, TSSMConfig  # the config and PLUGIN, torch-free
+from .transformer import STREAM_KEYS, LatentHead, TransformerStream
 
-
-class TransformerFields(WorldModelConfig):
-    """The transformer settings the ``tssm`` and ``cstssm`` configs share."""
-
-    layers: int = Field(6, ge=1, description="transformer blocks (TransDreamer Atari: n_layers 6)")
-    heads: int = Field(8, ge=1, description="attention heads of a block (TransDreamer: num_heads 8)")
-    context: int = Field(
-        64, ge=2,
-        description="steps each attention layer reads back (its KV cache in acting and imagination; TransDreamer: 49)",
-    )
-
-
-class TSSMConfig(TransformerFields):
-    """TSSM world model (defaults: DreamerV3 size S widths, TransDreamer's Atari transformer)."""
-
-    variant: Literal["transdreamer"] = Field("transdreamer", description="model variant (TransDreamer baseline)")
-    stoch: int = Field(32, ge=1, description="number of categorical latents (TransDreamer: 32)")
-    classes: int = Field(32, ge=2, description="classes per categorical latent (TransDreamer: 32)")
-    deter: int = Field(512, ge=2, description="width of h_t, the transformer's units (TransDreamer: 600)")
-    hidden: int = Field(512, ge=1, description="units of the prior and posterior heads (TransDreamer: 600)")
-    beta_dyn: float = Field(0.5, ge=0.0, description="weight of the dynamics KL (trains the prior)")
-    beta_rep: float = Field(0.1, ge=0.0, description="weight of the representation KL (trains the posterior)")
-
-    @model_validator(mode="after")
-    def _heads_fit(self) -> TSSMConfig:
-        problem = width_problem("deter", self.deter, self.heads)
-        if problem:
-            raise ValueError(problem)
-        return self
+__all__ = ["PLUGIN", "TSSMConfig", "TSSMWorldModel", "TransformerFields", "factory", "step_noises"]
 
 
 def step_noises(draw: list[tuple[int, int]], batch: int, steps: int, device: torch.device) -> list[Tensor]:
@@ -175,14 +145,3 @@ class TSSMWorldModel(ElboWorldModel):
 
 #: Build the TSSM world model: ``factory(params, *, obs_shape, action_space)``.
 factory = TSSMWorldModel.factory
-
-
-PLUGIN = WorldModelPlugin(
-    name="tssm",
-    config=TSSMConfig,
-    factory=factory,
-    description="TransDreamer's Transformer State-Space Model (myopic posterior, causal transformer dynamics)",
-    variants=(Variant("transdreamer", "TransDreamer", {"variant": "transdreamer"}),),
-    size_keys={"stoch": "stoch", "classes": "classes", "deter": "deter", "hidden": "hidden",
-               "beta_dyn": "beta_dyn", "beta_rep": "beta_rep"},
-)
