@@ -25,10 +25,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from . import registry
 from .bench_data import data_side, in_child, peak_rss_gib
-from .config import resolve_dict, validate
-from .config.variants import DEFAULT_WORLD_MODEL, apply_variant
+from .config.variants import bench_config
 from .errors import ConfigError
 
 
@@ -150,17 +148,6 @@ def _stats(times: list[float]) -> dict[str, float]:
     return {"median_s": statistics.median(times), "min_s": min(times), "max_s": max(times)}
 
 
-def bench_config(preset: str, world_model: str | None, precision: str | None, overrides: list[str]):
-    """The preset's config with the benchmark's world model and precision applied."""
-    data = resolve_dict(preset, overrides)
-    current = (data.get("world_model") or {}).get("name", DEFAULT_WORLD_MODEL)
-    if world_model is not None and world_model != current:  # the asked model's default variant, same sizes
-        data = apply_variant(data, registry.variants_of(registry.get("world_model", world_model))[0].name)
-    if precision is not None:
-        data.setdefault("agent", {})["precision"] = precision
-    return validate(data, source=preset)
-
-
 def run_benchmark(
     preset: str = "walker_run_clean",
     world_model: str | None = "csrssm",
@@ -206,8 +193,9 @@ def run_benchmark(
         raise ConfigError(f"--cuda-graph needs a CUDA device, and --device {device} resolved to {torch_device}")
     log(f"measuring the simulator and a replay of {replay_steps:,} steps in a child process")
     data = in_child(data_side, cfg.raw, preset, env_steps, replay_steps, replay_memmap)
-    if threads or cfg.train.threads:
-        torch.set_num_threads(threads or cfg.train.threads)
+    thread_count = threads or cfg.train.threads
+    if thread_count:
+        torch.set_num_threads(thread_count)
     allocator = "glibc, freed memory kept" if cfg.train.keep_freed_memory and keep_freed_memory() else "system default"
     obs_shape, space = data["obs_shape"], data["action_space"]
     adim, discrete = action_dim(space), isinstance(space, Discrete)

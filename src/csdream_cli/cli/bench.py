@@ -8,7 +8,7 @@ from typing import Any
 import typer
 
 from .. import registry
-from ..config import resolve_dict
+from ..config.variants import bench_config
 from ..errors import ConfigError, did_you_mean
 from ..hardware import PRECISIONS
 from .common import console, handle_errors, set_option
@@ -63,7 +63,8 @@ def bench(
         raise ConfigError(f"--compile '{compile}' is not off, modules or steps{did_you_mean(compile, COMPILE_MODES)}")
     if precision is not None and precision not in PRECISIONS:
         raise ConfigError(f"--precision '{precision}' is not auto, fp32 or bf16{did_you_mean(precision, PRECISIONS)}")
-    resolve_dict(preset)  # a missing, unreadable or malformed preset: one line, before torch is imported
+    # a missing or malformed preset, a bad --set value: one line, before torch is imported
+    bench_config(preset, world_model, precision, list(overrides))
     from ..bench import run_benchmark  # imports torch
 
     result = run_benchmark(preset, world_model, precision, device, iters, warmup, overrides, env_steps,

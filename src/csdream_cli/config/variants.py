@@ -12,10 +12,13 @@ the merged config dict, before validation.
 from __future__ import annotations
 
 import copy
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .. import registry
 from ..errors import ConfigError, unknown_name
+
+if TYPE_CHECKING:
+    from .loader import ResolvedConfig
 
 #: The four models of paper Fig. 7 / Fig. 14, in the order the paper discusses them: what
 #: ``csdream ablate`` runs unless ``--variants`` says otherwise.
@@ -99,3 +102,19 @@ def variant_label(name: str) -> str:
     variant no installed world model declares (a report of a sweep copied from elsewhere)."""
     known = registry.world_model_variants().get(name)
     return known[1].display if known else name
+
+
+def bench_config(preset: str, world_model: str | None, precision: str | None, overrides: list[str]) -> ResolvedConfig:
+    """``csdream bench``'s config: the preset with ``overrides``, switched to ``world_model``'s default
+    variant at the same sizes (where it names another model) and ``agent.precision`` set (where
+    given), validated. Imports no torch, so ``bench`` reports a bad ``--set`` in one line before it
+    imports torch."""
+    from .loader import resolve_dict, validate
+
+    data = resolve_dict(preset, overrides)
+    current = (data.get("world_model") or {}).get("name", DEFAULT_WORLD_MODEL)
+    if world_model is not None and world_model != current:
+        data = apply_variant(data, registry.variants_of(registry.get("world_model", world_model))[0].name)
+    if precision is not None:
+        data.setdefault("agent", {})["precision"] = precision
+    return validate(data, source=preset)
